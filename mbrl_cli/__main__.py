@@ -1,0 +1,3 @@
+from mbrl_cli.cli import main
+
+main()

@@ -1,0 +1,142 @@
+"""A dataset of whole episodes, the replay buffer of online loops and the `dataset` artifact.
+
+Storage is flat: episode e of length T contributes T+1 rows of per-step observations
+(`observations`, and `states`, `goals`, `achieved` where the task has them) and T rows of
+per-transition arrays (`actions`, `rewards`, `terminated`, `truncated`, `successes`).
+`episode_lengths` splits them. uint8 frames stay uint8.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from mbrl_cli.errors import UserError
+
+FILE_NAME = "episodes.npz"
+META_NAME = "meta.json"
+PER_OBS = ("observations", "states", "goals", "achieved")
+PER_TRANSITION = ("actions", "rewards", "terminated", "truncated", "successes")
+
+
+def file_digest(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+class Episodes:
+    """Append-only episodes; flat arrays are concatenated lazily and cached."""
+
+    kind = "dataset"
+
+    def __init__(self) -> None:
+        self._episodes: list[dict[str, np.ndarray]] = []
+        self._flat: dict[str, np.ndarray] | None = None
+
+    # -- building ---------------------------------------------------------------
+    def add(self, episode: dict[str, np.ndarray]) -> None:
+        steps = len(episode["actions"])
+        if steps == 0:
+            return
+        for key in PER_OBS:
+            if key in episode and len(episode[key]) != steps + 1:
+                raise ValueError(f"{key} needs {steps + 1} rows, has {len(episode[key])}")
+        if self._episodes and set(episode) != set(self._episodes[0]):
+            raise ValueError("every episode must carry the same arrays")
+        self._episodes.append(episode)
+        self._flat = None
+
+    def extend(self, other: Episodes) -> None:
+        for episode in other:
+            self.add(episode)
+
+    # -- reading ----------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._episodes)
+
+    def __iter__(self) -> Iterator[dict[str, np.ndarray]]:
+        return iter(self._episodes)
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        return self._episodes[index]
+
+    @property
+    def num_transitions(self) -> int:
+        return int(sum(len(e["actions"]) for e in self._episodes))
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        return tuple(self._episodes[0]) if self._episodes else ()
+
+    def returns(self) -> np.ndarray:
+        return np.array([float(e["rewards"].sum()) for e in self._episodes])
+
+    def flat(self) -> dict[str, np.ndarray]:
+        if self._flat is None:
+            keys = self.keys
+            self._flat = {k: np.concatenate([e[k] for e in self._episodes]) for k in keys}
+            self._flat["episode_lengths"] = np.array(
+                [len(e["actions"]) for e in self._episodes], dtype=np.int64
+            )
+        return self._flat
+
+    # -- files --------------------------------------------------------------------
+    def save(self, directory: Path) -> Path:
+        """Writes `episodes.npz` and `meta.json` (counts and content digest) into a folder."""
+        directory.mkdir(parents=True, exist_ok=True)
+        path = directory / FILE_NAME
+        np.savez(path, **self.flat())
+        meta = {
+            "kind": self.kind,
+            "episodes": len(self),
+            "transitions": self.num_transitions,
+            "keys": list(self.keys),
+            "sha256": file_digest(path),
+        }
+        (directory / META_NAME).write_text(json.dumps(meta, indent=2))
+        return path
+
+    @classmethod
+    def load(cls, path: Path) -> Episodes:
+        """From a saved folder (digest checked) or a bare `.npz` file."""
+        path = Path(path)
+        npz = path / FILE_NAME if path.is_dir() else path
+        if not npz.is_file():
+            raise UserError(f"dataset not found: {npz}")
+        meta_path = npz.parent / META_NAME
+        if meta_path.is_file():
+            recorded = json.loads(meta_path.read_text()).get("sha256")
+            if recorded and recorded != file_digest(npz):
+                raise UserError(f"dataset {npz}: content digest does not match {META_NAME}")
+        try:
+            with np.load(npz) as data:
+                arrays = {k: data[k] for k in data.files}
+        except Exception as exc:
+            raise UserError(f"dataset {npz} cannot be read ({type(exc).__name__})") from None
+        if "episode_lengths" not in arrays or "actions" not in arrays:
+            raise UserError(f"dataset {npz} is not an mbrl episodes file")
+        return cls.from_flat(arrays)
+
+    @classmethod
+    def from_flat(cls, arrays: dict[str, np.ndarray]) -> Episodes:
+        episodes = cls()
+        lengths = arrays.pop("episode_lengths")
+        obs_at = trans_at = 0
+        for steps in lengths.tolist():
+            episode = {}
+            for key, values in arrays.items():
+                if key in PER_OBS:
+                    episode[key] = values[obs_at : obs_at + steps + 1]
+                else:
+                    episode[key] = values[trans_at : trans_at + steps]
+            episodes.add(episode)
+            obs_at += steps + 1
+            trans_at += steps
+        return episodes

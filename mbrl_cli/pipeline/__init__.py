@@ -1,0 +1,1 @@
+"""Pipelines: ordered stages with a loop block for online learning, tracked in MLflow."""

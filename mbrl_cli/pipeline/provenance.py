@@ -1,0 +1,53 @@
+"""What makes a run reproducible from its MLflow record: config hash, code and versions."""
+
+from __future__ import annotations
+
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+from mbrl_cli import __version__
+from mbrl_cli.config import config_hash
+from mbrl_cli.config.schema import RunConfig
+
+TRACKED_PACKAGES = ("torch", "gymnasium", "gymnasium-robotics", "mujoco", "mlflow", "numpy")
+_SOURCE_DIR = Path(__file__).resolve().parents[1]
+
+
+def _git(*args: str) -> str | None:
+    try:
+        done = subprocess.run(
+            ["git", "-C", str(_SOURCE_DIR), *args], capture_output=True, text=True, timeout=10
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return done.stdout.strip() if done.returncode == 0 else None
+
+
+def git_state() -> dict[str, str]:
+    """Commit and dirty flag of the source tree mbrl runs from, when it is a git tree."""
+    commit = _git("rev-parse", "HEAD")
+    if commit is None:
+        return {}
+    dirty = _git("status", "--porcelain", "--untracked-files=no")
+    return {"mbrl.git_commit": commit, "mbrl.git_dirty": str(bool(dirty)).lower()}
+
+
+def package_versions() -> dict[str, str]:
+    versions = {"mbrl.version": __version__}
+    for package in TRACKED_PACKAGES:
+        try:
+            versions[f"mbrl.version.{package}"] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[f"mbrl.version.{package}"] = "absent"
+    return versions
+
+
+def run_tags(config: RunConfig, preset: str) -> dict[str, str]:
+    return {
+        "mbrl.preset": preset,
+        "mbrl.config_hash": config_hash(config),
+        "mbrl.pipeline": config.pipeline,
+        **git_state(),
+        **package_versions(),
+    }

@@ -1,0 +1,94 @@
+"""Pipeline files: `stages:` is an ordered list of stage steps and at most one loop block.
+
+    stages:
+      - {stage: collect, with: {seed_phase: true}}
+      - loop: [fit-model, collect, evaluate]
+      - {stage: evaluate, with: {final: true}}
+
+A step is a stage name or `{stage: NAME, with: {...}}` (structural arguments that the
+stage interprets, never user settings: those live at config addresses). The loop runs
+until `loop.env_steps` real env steps have been spent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from mbrl_cli.errors import UserError
+from mbrl_cli.resources import bundled_dir
+from mbrl_cli.stages import STAGES
+
+
+@dataclass(frozen=True)
+class StageStep:
+    stage: str
+    args: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class LoopBlock:
+    steps: tuple[StageStep, ...]
+
+
+@dataclass(frozen=True)
+class Pipeline:
+    name: str
+    description: str
+    steps: tuple[StageStep | LoopBlock, ...]
+
+    def stage_names(self) -> list[str]:
+        names: list[str] = []
+        for step in self.steps:
+            for inner in step.steps if isinstance(step, LoopBlock) else (step,):
+                if inner.stage not in names:
+                    names.append(inner.stage)
+        return names
+
+
+def _stage_step(item: Any, where: str) -> StageStep:
+    if isinstance(item, str):
+        name, args = item, {}
+    elif isinstance(item, dict) and "stage" in item and set(item) <= {"stage", "with"}:
+        name, args = item["stage"], dict(item.get("with") or {})
+    else:
+        raise UserError(f"{where}: a step is a stage name or {{stage: NAME, with: {{...}}}}")
+    if name not in STAGES:
+        raise UserError(f"{where}: unknown stage '{name}' (known: {', '.join(sorted(STAGES))})")
+    return StageStep(name, args)
+
+
+def parse_pipeline(name: str, data: Any, where: str) -> Pipeline:
+    if not isinstance(data, dict) or not isinstance(data.get("stages"), list):
+        raise UserError(f"{where}: a pipeline needs a `stages:` list")
+    steps: list[StageStep | LoopBlock] = []
+    for index, item in enumerate(data["stages"]):
+        at = f"{where}: stages[{index}]"
+        if isinstance(item, dict) and set(item) == {"loop"}:
+            if any(isinstance(s, LoopBlock) for s in steps):
+                raise UserError(f"{at}: only one loop block is allowed")
+            inner = item["loop"]
+            if not isinstance(inner, list) or not inner:
+                raise UserError(f"{at}: `loop:` needs a list of stage steps")
+            steps.append(LoopBlock(tuple(_stage_step(s, at) for s in inner)))
+        else:
+            steps.append(_stage_step(item, at))
+    return Pipeline(name, str(data.get("description", "")), tuple(steps))
+
+
+def load_pipeline(name: str) -> Pipeline:
+    path = bundled_dir("pipelines") / f"{name}.yaml"
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in path.parent.glob("*.yaml")))
+        raise UserError(f"pipeline: unknown pipeline '{name}' (known: {known})")
+    return parse_pipeline(name, _read(path), str(path))
+
+
+def _read(path: Path) -> Any:
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise UserError(f"{path}: invalid YAML ({exc})") from None

@@ -1,0 +1,41 @@
+"""All loop state of a pipeline in one place, so a checkpoint can capture it at once."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class Evaluation:
+    env_steps: int
+    return_mean: float
+    success_rate: float | None = None
+
+
+@dataclass
+class LoopState:
+    """Counters, the shared RNG, the in-memory artifacts (replay data, models, actors) and
+    which stage produced each, and the evaluation history the parent run summarizes."""
+
+    seed: int
+    rng: np.random.Generator
+    env_steps: int = 0
+    iteration: int = 0
+    artifacts: dict[str, Any] = field(default_factory=dict)
+    producers: dict[str, str] = field(default_factory=dict)
+    evaluations: list[Evaluation] = field(default_factory=list)
+
+    @classmethod
+    def fresh(cls, seed: int) -> LoopState:
+        return cls(seed=seed, rng=np.random.default_rng(seed))
+
+    def produce(self, name: str, value: Any, stage: str) -> None:
+        self.artifacts[name] = value
+        self.producers[name] = stage
+
+    @property
+    def last_evaluation(self) -> Evaluation | None:
+        return self.evaluations[-1] if self.evaluations else None

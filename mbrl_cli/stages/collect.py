@@ -1,0 +1,42 @@
+"""collect: run a behaviour policy in the real env and grow the episodes dataset."""
+
+from __future__ import annotations
+
+import time
+
+from mbrl_cli.console import progress_bar
+from mbrl_cli.data import Episodes
+from mbrl_cli.pipeline.context import StageContext
+from mbrl_cli.stages.policies import build_policy
+from mbrl_cli.stages.registry import register_stage
+from mbrl_cli.stages.rollout import collect_steps
+
+
+@register_stage("collect", inputs=("dataset",), summary_metrics=("collect/return_mean",))
+def collect(ctx: StageContext) -> None:
+    """Gather real transitions with a behaviour policy (random seed data with seed_phase)."""
+    cfg = ctx.config.collect
+    seed_phase = bool(ctx.args.get("seed_phase", False))
+    budget = cfg.seed_steps if seed_phase else cfg.steps
+    if budget == 0:
+        return
+    policy = build_policy(ctx, "random" if seed_phase else cfg.policy, ctx.state.rng)
+    started = time.perf_counter()
+    with progress_bar("collect", total=budget) as advance:
+        new, spent = collect_steps(ctx.env("train"), policy, budget, ctx.state.rng, on_step=advance)
+    elapsed = time.perf_counter() - started
+    dataset = ctx.state.artifacts.get("dataset")
+    if dataset is None:
+        dataset = Episodes()
+    dataset.extend(new)
+    ctx.state.env_steps += spent
+    ctx.produce("dataset", dataset)
+    returns = new.returns()
+    ctx.log.metrics(
+        {
+            "collect/return_mean": float(returns.mean()),
+            "collect/episodes": float(len(new)),
+            "collect/env_steps_per_s": spent / max(elapsed, 1e-9),
+            "collect/dataset_transitions": float(dataset.num_transitions),
+        }
+    )

@@ -1,0 +1,61 @@
+"""evaluate: real returns of a policy over fixed evaluation seeds, optionally a GIF."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mbrl_cli.pipeline.context import StageContext
+from mbrl_cli.pipeline.state import Evaluation
+from mbrl_cli.stages.policies import build_policy
+from mbrl_cli.stages.registry import register_stage
+from mbrl_cli.stages.rollout import run_episode
+from mbrl_cli.video import save_gif
+
+
+def _due(ctx: StageContext) -> bool:
+    last = ctx.state.last_evaluation
+    if last is None or ctx.args.get("final", False):
+        return last is None or last.env_steps != ctx.state.env_steps
+    every = ctx.config.evaluate.every
+    return ctx.state.env_steps - last.env_steps >= max(every, 1)
+
+
+@register_stage(
+    "evaluate", summary_metrics=("eval/return_mean", "eval/return_std", "eval/success_rate")
+)
+def evaluate(ctx: StageContext) -> None:
+    """Measure real returns (and success on goal tasks) at fixed evaluation seeds."""
+    if not _due(ctx):
+        return
+    cfg = ctx.config.evaluate
+    # Its own RNG: evaluating must not shift the randomness of training.
+    rng = np.random.default_rng([ctx.config.seed, ctx.state.env_steps, 1])
+    policy = build_policy(ctx, cfg.policy, rng)
+    env = ctx.env("video" if cfg.video else "eval")
+    results = [
+        run_episode(
+            env, policy, seed=cfg.seed + i, explore=False, record_frames=cfg.video and i == 0
+        )
+        for i in range(cfg.episodes)
+    ]
+    returns = np.array([r.total_reward for r in results])
+    metrics = {
+        "eval/return_mean": float(returns.mean()),
+        "eval/return_std": float(returns.std()),
+        "eval/episode_length_mean": float(np.mean([len(r.episode["actions"]) for r in results])),
+    }
+    success_rate = None
+    if ctx.spec.is_goal_task:
+        success_rate = float(np.mean([r.success for r in results]))
+        metrics["eval/success_rate"] = success_rate
+    ctx.log.metrics(metrics, parent=True)
+    ctx.state.evaluations.append(
+        Evaluation(ctx.state.env_steps, metrics["eval/return_mean"], success_rate)
+    )
+    if cfg.video:
+        gif = save_gif(
+            results[0].frames,
+            ctx.log.scratch_dir() / f"eval_{ctx.state.env_steps}.gif",
+            cfg.video_fps,
+        )
+        ctx.log.file(gif, "videos")

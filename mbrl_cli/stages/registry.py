@@ -1,0 +1,42 @@
+"""Stages registered by name; each reads its own config section through the context."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from mbrl_cli.pipeline.context import StageContext
+
+
+@dataclass(frozen=True)
+class StageDef:
+    name: str
+    run: Callable[[StageContext], None]
+    description: str
+    inputs: tuple[str, ...] = ()
+    """Artifact names the stage reads (from memory in a pipeline, from a URI on its own)."""
+    required_inputs: tuple[str, ...] = ()
+    """Those of `inputs` it cannot run without."""
+    summary_metrics: tuple[str, ...] = ()
+
+
+STAGES: dict[str, StageDef] = {}
+
+
+def register_stage(
+    name: str,
+    *,
+    inputs: tuple[str, ...] = (),
+    required_inputs: tuple[str, ...] = (),
+    summary_metrics: tuple[str, ...] = (),
+) -> Callable[[Callable[[StageContext], None]], Callable[[StageContext], None]]:
+    def decorate(run: Callable[[StageContext], None]) -> Callable[[StageContext], None]:
+        doc = (run.__doc__ or "").strip().splitlines()
+        STAGES[name] = StageDef(
+            name, run, doc[0] if doc else name, inputs, required_inputs, summary_metrics
+        )
+        return run
+
+    return decorate
