@@ -118,6 +118,8 @@ class TrackingStore:
     """An MLflow tracking store: the default sqlite file under `runs/`, or an http server."""
 
     def __init__(self, tracking_uri: str | None = None) -> None:
+        # MLflow prints run URLs to stdout for http stores; stdout is for scripts here.
+        os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
         from mlflow.tracking import MlflowClient
 
         self.uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or default_tracking_uri()

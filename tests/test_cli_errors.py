@@ -1,0 +1,55 @@
+"""Bad input: exit 2, one line naming the key or file, no traceback, no run left RUNNING."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.conftest import running_runs
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["run", "quickstart", "collect.stepz=5"], "collect.stepz"),
+        (["run", "quickstart", "collect.steps=lots"], "collect.steps"),
+        (["run", "quickstart", "collect.steps=-1"], "collect.steps"),
+        (["run", "quickstart", "evaluate.episodes=0"], "evaluate.episodes"),
+        (["run", "quickstart", "env.id=NoSuchEnv-v0"], "env.id"),
+        (["run", "no-such-preset"], "unknown preset 'no-such-preset'"),
+        (["run", "quickstart", "pipeline=nope"], "pipeline"),
+        (["collect", "quickstart", "--dataset", "runs:/0123456789abcdef/dataset"], "runs:/0123"),
+        (["collect", "quickstart", "--dataset", "/no/such/episodes.npz"], "/no/such/episodes.npz"),
+        (["config", "show", "quickstart", "env.obs=depth"], "env.obs"),
+    ],
+)
+def test_bad_input_exits_2_naming_the_key(cli, client, args, named) -> None:
+    result = cli(*args, store=args[0] != "config")
+    assert result.exit_code == 2, result.output
+    assert named in result.stderr
+    assert "Traceback" not in result.output
+    assert result.stdout == ""
+    assert running_runs(client) == []
+
+
+def test_invalid_yaml_preset_file_exits_2(cli, client, tmp_path) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text("env: [unclosed\n")
+    result = cli("run", str(path))
+    assert result.exit_code == 2
+    assert "bad.yaml" in result.stderr and "invalid YAML" in result.stderr
+    assert running_runs(client) == []
+
+
+def test_truncated_dataset_file_exits_2(cli, tmp_path) -> None:
+    path = tmp_path / "episodes.npz"
+    path.write_bytes(b"PK\x03\x04 not really a zip")
+    result = cli("collect", "quickstart", "--dataset", str(path))
+    assert result.exit_code == 2
+    assert "episodes.npz" in result.stderr
+
+
+def test_version_and_help(cli) -> None:
+    assert "mbrl 0.1.0" in cli("--version", store=False).stdout
+    helped = cli("--help", store=False).stdout
+    for command in ("run", "collect", "evaluate", "presets", "config"):
+        assert command in helped

@@ -1,0 +1,74 @@
+"""The env factory on every family: state, goal tasks, pixels, action repeat."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mbrl_cli.config.schema import EnvConfig
+from mbrl_cli.envs import describe_env, make_env
+from mbrl_cli.errors import UserError
+
+
+def test_pendulum_state() -> None:
+    spec = describe_env(EnvConfig(id="Pendulum-v1"))
+    assert spec.obs_shape == (3,) and spec.obs_dtype == "float32"
+    assert spec.action_dim == 1 and not spec.is_goal_task
+    assert spec.max_episode_steps == 200
+
+
+def test_reacher_actions_are_rescaled_and_bounded() -> None:
+    with make_env(EnvConfig(id="Reacher-v5")) as env:
+        obs, info = env.reset(seed=1)
+        assert obs.shape == (10,)
+        obs, reward, terminated, truncated, info = env.step(np.array([5.0, -5.0]))  # clipped
+        assert np.isfinite(reward) and info["env_steps"] == 1
+
+
+def test_fetchreach_goal_is_flattened_and_success_reported() -> None:
+    spec = describe_env(EnvConfig(id="FetchReach-v4"))
+    assert spec.is_goal_task and spec.goal_dim == 3
+    assert spec.obs_shape == (13,)  # observation (10) + desired goal (3)
+    with make_env(EnvConfig(id="FetchReach-v4")) as env:
+        obs, info = env.reset(seed=0)
+        np.testing.assert_allclose(obs[-3:], info["goal"])
+        _, _, _, _, info = env.step(np.zeros(4))
+        assert info["success"] in (0.0, 1.0)
+        assert info["achieved"].shape == (3,)
+
+
+def test_pixel_frames_are_64x64x3_uint8_with_state_kept() -> None:
+    cfg = EnvConfig(id="InvertedPendulum-v5", obs="pixels")
+    spec = describe_env(cfg)
+    assert spec.obs_shape == (64, 64, 3) and spec.obs_dtype == "uint8"
+    with make_env(cfg) as env:
+        obs, info = env.reset(seed=0)
+        assert obs.dtype == np.uint8 and obs.shape == (64, 64, 3)
+        assert obs.std() > 0  # a real render, not a blank frame
+        assert info["state"].shape == (4,)
+
+
+def test_action_repeat_counts_raw_steps() -> None:
+    cfg = EnvConfig(id="Pendulum-v1", action_repeat=4)
+    assert describe_env(cfg).max_episode_steps == 50
+    with make_env(cfg) as env:
+        env.reset(seed=0)
+        *_, info = env.step(np.zeros(1))
+        assert info["env_steps"] == 4
+
+
+def test_same_seed_same_episode_start() -> None:
+    with make_env(EnvConfig(id="Reacher-v5")) as env:
+        first, _ = env.reset(seed=7)
+        second, _ = env.reset(seed=7)
+    np.testing.assert_array_equal(first, second)
+
+
+def test_unknown_env_id_is_a_user_error() -> None:
+    with pytest.raises(UserError, match="env.id"):
+        describe_env(EnvConfig(id="NoSuchEnv-v0"))
+
+
+def test_pixels_on_a_non_mujoco_task_is_a_user_error() -> None:
+    with pytest.raises(UserError, match="env.obs=pixels"):
+        describe_env(EnvConfig(id="Pendulum-v1", obs="pixels"))

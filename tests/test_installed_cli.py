@@ -1,0 +1,102 @@
+"""The installed `mbrl` command in a subprocess, against the default store and a server."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from tests.conftest import TINY
+
+MBRL = shutil.which("mbrl", path=str(Path(sys.executable).parent)) or shutil.which("mbrl")
+
+
+def _mbrl(*args: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+    assert MBRL, "the mbrl command is not installed"
+    return subprocess.run(
+        [MBRL, *args], cwd=cwd, capture_output=True, text=True, timeout=300, env=env
+    )
+
+
+def test_installed_command_uses_the_default_store_under_runs(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    done = _mbrl("run", "quickstart", *TINY, "--json", cwd=tmp_path, env=env)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)  # stdout is exactly one JSON object
+    assert (tmp_path / "runs" / "mlflow.db").is_file()
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'runs' / 'mlflow.db'}")
+    run = client.get_run(summary["run_id"])
+    assert run.info.status == "FINISHED"
+    assert run.info.artifact_uri.startswith((tmp_path / "runs").resolve().as_uri())
+
+
+def test_installed_command_prints_the_run_id_alone(tmp_path: Path) -> None:
+    done = _mbrl("collect", "quickstart", "collect.steps=50", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert len(done.stdout.strip()) == 32 and "\n" not in done.stdout.strip()
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture()
+def mlflow_server(tmp_path: Path):
+    port = _free_port()
+    env = dict(os.environ, MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false")
+    server = subprocess.Popen(
+        [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port),
+         "--workers", "1", "--backend-store-uri", f"sqlite:///{tmp_path / 'server.db'}",
+         "--artifacts-destination", str(tmp_path / "server-artifacts")],  # fmt: skip
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.time() + 120
+        while True:
+            try:
+                with urllib.request.urlopen(f"{url}/health", timeout=2) as reply:
+                    if reply.status == 200:
+                        break
+            except OSError:
+                pass
+            if time.time() > deadline or server.poll() is not None:
+                pytest.fail("mlflow server did not become healthy")
+            time.sleep(0.5)
+        yield url
+    finally:
+        os.killpg(server.pid, signal.SIGTERM)
+        server.wait(timeout=30)
+
+
+def test_quickstart_against_a_real_mlflow_server(tmp_path: Path, mlflow_server: str) -> None:
+    done = _mbrl("run", "quickstart", *TINY, "--json", "--tracking-uri", mlflow_server, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    client = MlflowClient(tracking_uri=mlflow_server)
+    parent = client.get_run(summary["run_id"])
+    assert parent.info.status == "FINISHED"
+    assert parent.data.params["env.id"] == "Pendulum-v1"
+    children = client.search_runs(
+        [parent.info.experiment_id], filter_string=f"tags.mlflow.parentRunId = '{parent.info.run_id}'"
+    )
+    assert len(children) == 2
+    evaluate = next(c for c in children if c.data.tags["mbrl.stage"] == "evaluate")
+    assert "eval/return_mean" in evaluate.data.metrics
+    assert [a.path for a in client.list_artifacts(parent.info.run_id)] == ["config.yaml"]
+    assert not (tmp_path / "runs").exists()  # nothing written to the default store

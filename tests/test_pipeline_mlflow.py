@@ -1,0 +1,136 @@
+"""End to end against a real sqlite MLflow store: runs, nesting, params, tags, artifacts."""
+
+from __future__ import annotations
+
+import json
+
+import mlflow
+import numpy as np
+import pytest
+
+from mbrl_cli.data import Episodes
+from mbrl_cli.stages import STAGES
+from tests.conftest import TINY, running_runs
+
+
+def _children(client, run) -> list:
+    return client.search_runs(
+        [run.info.experiment_id], filter_string=f"tags.mlflow.parentRunId = '{run.info.run_id}'"
+    )
+
+
+def test_quickstart_parent_nested_params_metrics_tags(cli, client, tracking_uri) -> None:
+    result = cli("run", "quickstart", *TINY, "--json", "--experiment", "qs-test")
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["status"] == "FINISHED"
+    parent = client.get_run(summary["run_id"])
+    assert parent.info.status == "FINISHED"
+    children = _children(client, parent)
+    assert sorted(c.data.tags["mbrl.stage"] for c in children) == ["collect", "evaluate"]
+    assert all(c.info.status == "FINISHED" for c in children)
+
+    assert parent.data.params["env.id"] == "Pendulum-v1"
+    assert parent.data.params["collect.steps"] == "200"
+    tags = parent.data.tags
+    for key in ("mbrl.config_hash", "mbrl.preset", "mbrl.version.torch", "mbrl.version.mujoco",
+                "mbrl.version.mlflow", "mbrl.version.gymnasium", "mbrl.version"):  # fmt: skip
+        assert tags.get(key), key
+    assert tags["mbrl.preset"] == "quickstart"
+
+    evaluate = next(c for c in children if c.data.tags["mbrl.stage"] == "evaluate")
+    history = client.get_metric_history(evaluate.info.run_id, "eval/return_mean")
+    assert len(history) == 1 and history[0].step == 200  # step = real env steps
+    assert "final/eval_return_mean" in parent.data.metrics
+
+    config_path = mlflow.artifacts.download_artifacts(
+        run_id=parent.info.run_id, artifact_path="config.yaml", tracking_uri=tracking_uri
+    )
+    assert "Pendulum-v1" in open(config_path).read()
+
+    dataset_uri = summary["artifacts"]["dataset"]
+    local = mlflow.artifacts.download_artifacts(artifact_uri=dataset_uri, tracking_uri=tracking_uri)
+    episodes = Episodes.load(local)
+    assert episodes.num_transitions == 200
+    assert episodes[0]["observations"].shape == (201, 3)
+
+
+def test_collect_stage_chains_through_a_dataset_uri(cli, client, tracking_uri) -> None:
+    first = json.loads(cli("collect", "quickstart", "collect.steps=150", "--json").stdout)
+    uri = first["artifacts"]["dataset"]
+    assert uri == f"runs:/{first['run_id']}/dataset"
+    second = cli("collect", "quickstart", "collect.steps=100", "--dataset", uri, "--json")
+    assert second.exit_code == 0, second.output
+    grown = json.loads(second.stdout)
+    run = client.get_run(grown["run_id"])
+    assert run.data.tags["mbrl.input.dataset"] == uri
+    local = mlflow.artifacts.download_artifacts(
+        artifact_uri=grown["artifacts"]["dataset"], tracking_uri=tracking_uri
+    )
+    assert Episodes.load(local).num_transitions == 250
+
+
+def test_evaluate_on_its_own_logs_a_gif_and_success_rate(cli, client) -> None:
+    result = cli(
+        "evaluate", "quickstart", "env.id=FetchReach-v4", "evaluate.episodes=2",
+        "evaluate.video=true", "--json",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    run = client.get_run(json.loads(result.stdout)["run_id"])
+    assert 0.0 <= run.data.metrics["eval/success_rate"] <= 1.0
+    assert "eval/return_std" in run.data.metrics
+    videos = client.list_artifacts(run.info.run_id, "videos")
+    assert videos and videos[0].path.endswith(".gif")
+
+
+def test_pixel_collect_keeps_uint8_frames_and_states(cli, tracking_uri) -> None:
+    result = cli(
+        "collect", "quickstart", "env.id=InvertedPendulum-v5", "env.obs=pixels",
+        "collect.steps=30", "--json",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    local = mlflow.artifacts.download_artifacts(
+        artifact_uri=json.loads(result.stdout)["artifacts"]["dataset"], tracking_uri=tracking_uri
+    )
+    flat = Episodes.load(local).flat()
+    assert flat["observations"].dtype == np.uint8
+    assert flat["observations"].shape[1:] == (64, 64, 3)
+    assert flat["states"].shape[1] == 4
+
+
+def test_a_crash_marks_runs_failed_keeps_metrics_and_exits_1(cli, client, monkeypatch) -> None:
+    def explode(ctx) -> None:
+        raise RuntimeError("simulated crash")
+
+    monkeypatch.setitem(STAGES, "evaluate", STAGES["evaluate"].__class__(
+        "evaluate", explode, "boom"))  # fmt: skip
+    result = cli("run", "quickstart", *TINY, "--experiment", "crash-test")
+    assert result.exit_code == 1
+    assert "simulated crash" in result.stderr
+    experiment = client.get_experiment_by_name("crash-test")
+    runs = client.search_runs([experiment.experiment_id])
+    assert {r.info.status for r in runs} == {"FAILED"}
+    collect = next(r for r in runs if r.data.tags.get("mbrl.stage") == "collect")
+    assert "collect/return_mean" in collect.data.metrics  # what was logged is kept
+    failing = next(r for r in runs if r.data.tags.get("mbrl.stage") == "evaluate")
+    assert "simulated crash" in failing.data.tags["mbrl.error"]
+
+
+def test_ctrl_c_marks_runs_killed(cli, client, monkeypatch) -> None:
+    def interrupt(ctx) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(STAGES, "evaluate", STAGES["evaluate"].__class__(
+        "evaluate", interrupt, "interrupt"))  # fmt: skip
+    result = cli("run", "quickstart", *TINY, "--experiment", "kill-test")
+    assert result.exit_code == 130
+    experiment = client.get_experiment_by_name("kill-test")
+    assert {r.info.status for r in client.search_runs([experiment.experiment_id])} == {"KILLED"}
+    assert running_runs(client) == []
+
+
+@pytest.mark.parametrize("seed", [0])
+def test_same_seed_gives_identical_metrics(cli, client, seed) -> None:
+    first = json.loads(cli("run", "quickstart", *TINY, f"seed={seed}", "--json").stdout)
+    second = json.loads(cli("run", "quickstart", *TINY, f"seed={seed}", "--json").stdout)
+    assert first["metrics"] == second["metrics"]
