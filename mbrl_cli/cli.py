@@ -47,6 +47,10 @@ DatasetOpt = Annotated[
     str | None,
     typer.Option(help="Episodes to start from: runs:/<run_id>/dataset or a local path."),
 ]
+ModelOpt = Annotated[
+    str | None,
+    typer.Option(help="A world model: runs:/<run_id>/model or a local path."),
+]
 
 
 def _version(value: bool) -> None:
@@ -61,7 +65,7 @@ def _root(
         bool, typer.Option("--version", callback=_version, is_eager=True, help="Show the version.")
     ] = False,
 ) -> None:
-    """Stages: collect, evaluate. Pipelines chain them: `mbrl run PRESET`."""
+    """Stages: collect, fit-model, dream, evaluate. Pipelines chain them: `mbrl run PRESET`."""
 
 
 def _fail(message: str, code: int) -> None:
@@ -91,6 +95,7 @@ def _execute(
         config = resolve_config(preset, overrides or [])
         if config.env.obs == "pixels" and configure_rendering_backend() is None:
             raise UserError(INSTALL_HINT)
+        from mbrl_cli.device import resolve_device
         from mbrl_cli.envs import describe_env
         from mbrl_cli.pipeline.artifacts import load_artifact
         from mbrl_cli.pipeline.engine import RunFailed, Runner
@@ -99,9 +104,10 @@ def _execute(
 
         pipeline = load_pipeline(config.pipeline) if stage is None else None
         spec = describe_env(config.env)
+        device = resolve_device(config.device)
         store = TrackingStore(tracking_uri)
         given = {k: v for k, v in (inputs or {}).items() if v}
-        loaded = {k: load_artifact(k, store.fetch_artifact(v)) for k, v in given.items()}
+        loaded = {k: load_artifact(k, store.fetch_artifact(v), device) for k, v in given.items()}
         runner = Runner(
             config,
             spec,
@@ -111,6 +117,7 @@ def _execute(
             run_name=run_name,
             inputs=loaded,
             input_uris=given,
+            device=device,
         )
         result = runner.run_stage(stage) if pipeline is None else runner.run_pipeline(pipeline)
     except UserError as exc:
@@ -174,6 +181,42 @@ def evaluate(
     _execute(
         preset, overrides, stage="evaluate", tracking_uri=tracking_uri, experiment=experiment,
         run_name=run_name, as_json=as_json,
+    )  # fmt: skip
+
+
+@app.command("fit-model")
+def fit_model(
+    preset: PresetArg,
+    overrides: OverridesArg = None,
+    dataset: DatasetOpt = None,
+    model: ModelOpt = None,
+    tracking_uri: TrackingUriOpt = None,
+    experiment: ExperimentOpt = None,
+    run_name: RunNameOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Fit a world model (model.kind) on --dataset into artifact `model`; --model continues."""
+    _execute(
+        preset, overrides, stage="fit-model", tracking_uri=tracking_uri, experiment=experiment,
+        run_name=run_name, as_json=as_json, inputs={"dataset": dataset, "model": model},
+    )  # fmt: skip
+
+
+@app.command()
+def dream(
+    preset: PresetArg,
+    overrides: OverridesArg = None,
+    model: ModelOpt = None,
+    dataset: DatasetOpt = None,
+    tracking_uri: TrackingUriOpt = None,
+    experiment: ExperimentOpt = None,
+    run_name: RunNameOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Dream from real start states: open-loop error vs k, imagined data, throughput."""
+    _execute(
+        preset, overrides, stage="dream", tracking_uri=tracking_uri, experiment=experiment,
+        run_name=run_name, as_json=as_json, inputs={"model": model, "dataset": dataset},
     )  # fmt: skip
 
 

@@ -57,9 +57,22 @@ def mlflow_server(tmp_path: Path):
     port = _free_port()
     env = dict(os.environ, MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false")
     server = subprocess.Popen(
-        [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port),
-         "--workers", "1", "--backend-store-uri", f"sqlite:///{tmp_path / 'server.db'}",
-         "--artifacts-destination", str(tmp_path / "server-artifacts")],  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "mlflow",
+            "server",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--workers",
+            "1",
+            "--backend-store-uri",
+            f"sqlite:///{tmp_path / 'server.db'}",
+            "--artifacts-destination",
+            str(tmp_path / "server-artifacts"),
+        ],  # fmt: skip
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -85,7 +98,9 @@ def mlflow_server(tmp_path: Path):
 
 
 def test_quickstart_against_a_real_mlflow_server(tmp_path: Path, mlflow_server: str) -> None:
-    done = _mbrl("run", "quickstart", *TINY, "--json", "--tracking-uri", mlflow_server, cwd=tmp_path)
+    done = _mbrl(
+        "run", "quickstart", *TINY, "--json", "--tracking-uri", mlflow_server, cwd=tmp_path
+    )
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout)
     client = MlflowClient(tracking_uri=mlflow_server)
@@ -93,7 +108,8 @@ def test_quickstart_against_a_real_mlflow_server(tmp_path: Path, mlflow_server: 
     assert parent.info.status == "FINISHED"
     assert parent.data.params["env.id"] == "Pendulum-v1"
     children = client.search_runs(
-        [parent.info.experiment_id], filter_string=f"tags.mlflow.parentRunId = '{parent.info.run_id}'"
+        [parent.info.experiment_id],
+        filter_string=f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
     )
     assert len(children) == 2
     evaluate = next(c for c in children if c.data.tags["mbrl.stage"] == "evaluate")

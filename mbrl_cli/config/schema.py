@@ -56,6 +56,66 @@ class EvaluateConfig(Section):
     video_fps: int = Field(20, ge=1, le=60)
 
 
+class MlpModelConfig(Section):
+    ensemble: int = Field(1, ge=1, le=16, description="Ensemble members (PETS: 5).")
+    spectral_norm: bool = Field(False, description="Bound each layer's Lipschitz constant.")
+    jacobian_penalty: float = Field(
+        0.0, ge=0.0, description="Weight of a penalty on the input-output Jacobian's norm."
+    )
+    max_epochs: int = Field(50, ge=1, description="Epochs per fit, with early stopping.")
+    patience: int = Field(5, ge=1, description="Epochs without val improvement before stopping.")
+
+
+class TDMPCModelConfig(Section):
+    simnorm_group: int = Field(8, ge=2, description="SimNorm: softmax over groups of this size.")
+    num_q: int = Field(5, ge=2, le=10, description="Q ensemble; two are sampled for the min.")
+    horizon: int = Field(3, ge=1, le=16, description="Training horizon of the joint losses.")
+    rho: float = Field(0.5, gt=0.0, le=1.0, description="Per-step decay of loss weights.")
+    consistency_coef: float = Field(20.0, ge=0.0)
+    reward_coef: float = Field(0.1, ge=0.0)
+    value_coef: float = Field(0.1, ge=0.0)
+    entropy_coef: float = Field(1e-4, ge=0.0)
+    tau: float = Field(0.01, gt=0.0, le=1.0, description="Target Q update rate.")
+
+
+class RSSMModelConfig(Section):
+    deter: int = Field(200, ge=8, description="Deterministic GRU state size.")
+    stoch: int = Field(16, ge=1, description="Categorical latents (DreamerV3: 32).")
+    classes: int = Field(16, ge=2, description="Classes per latent (DreamerV3: 32).")
+    unimix: float = Field(0.01, ge=0.0, lt=1.0, description="Uniform mix into the categoricals.")
+    cnn_depth: int = Field(16, ge=4, description="Conv encoder/decoder depth (DreamerV1: 32).")
+    free_nats: float = Field(1.0, ge=0.0)
+    kl_dynamics: float = Field(0.5, ge=0.0, description="KL balancing: prior towards posterior.")
+    kl_representation: float = Field(0.1, ge=0.0, description="Posterior towards prior.")
+    seq_len: int = Field(50, ge=2, le=500, description="Training sequence length.")
+
+
+class ModelConfig(Section):
+    kind: Literal["mlp", "tdmpc", "rssm"] = Field("mlp", description="World model kind.")
+    hidden: int = Field(200, ge=8, description="Hidden units of the MLPs.")
+    layers: int = Field(3, ge=1, le=8, description="Hidden layers of the MLPs.")
+    latent_dim: int = Field(64, ge=2, description="Latent size (tdmpc; rssm uses deter+stoch).")
+    lr: float = Field(1e-3, gt=0.0, le=1.0)
+    weight_decay: float = Field(0.0, ge=0.0)
+    batch_size: int = Field(256, ge=1)
+    updates: int = Field(500, ge=0, description="Gradient updates per fit (tdmpc, rssm).")
+    grad_clip: float = Field(20.0, gt=0.0)
+    val_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="Held-out episodes.")
+    discount: float = Field(0.99, gt=0.0, le=1.0)
+    mlp: MlpModelConfig = MlpModelConfig()
+    tdmpc: TDMPCModelConfig = TDMPCModelConfig()
+    rssm: RSSMModelConfig = RSSMModelConfig()
+
+
+class DreamConfig(Section):
+    horizon: int = Field(30, ge=1, le=1000, description="Open-loop steps K compared with reality.")
+    context: int = Field(5, ge=1, description="Real frames the rssm posterior sees first.")
+    start_states: int = Field(64, ge=1, description="Real start windows for the error curve.")
+    parallel: int = Field(4096, ge=1, description="Parallel dreams in the throughput measure.")
+    imagined_episodes: int = Field(16, ge=0, description="Imagined episodes saved as a dataset.")
+    gif: bool = Field(True, description="Pixel models: real | reconstruction | dream GIF.")
+
+
 class LoopConfig(Section):
     env_steps: int = Field(
         0, ge=0, description="Real env step budget of a pipeline's loop (seed steps included)."
@@ -74,3 +134,5 @@ class RunConfig(Section):
     collect: CollectConfig = CollectConfig()
     evaluate: EvaluateConfig = EvaluateConfig()
     loop: LoopConfig = LoopConfig()
+    model: ModelConfig = ModelConfig()
+    dream: DreamConfig = DreamConfig()

@@ -19,7 +19,7 @@ from mbrl_cli.errors import UserError
 
 FILE_NAME = "episodes.npz"
 META_NAME = "meta.json"
-PER_OBS = ("observations", "states", "goals", "achieved")
+PER_OBS = ("observations", "states", "goals", "achieved", "latents")
 PER_TRANSITION = ("actions", "rewards", "terminated", "truncated", "successes")
 
 

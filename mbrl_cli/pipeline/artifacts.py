@@ -8,8 +8,23 @@ from typing import Any
 
 from mbrl_cli.data import Episodes
 
-LOADERS: dict[str, Callable[[Path], Any]] = {"dataset": Episodes.load}
+
+def _load_episodes(path: Path, device: Any) -> Episodes:
+    return Episodes.load(path)
 
 
-def load_artifact(name: str, path: Path) -> Any:
-    return LOADERS[name](path)
+def _load_model(path: Path, device: Any) -> Any:
+    from mbrl_cli.models.checkpoint import ModelCheckpoint
+
+    return ModelCheckpoint.load(path, device)
+
+
+LOADERS: dict[str, Callable[[Path, Any], Any]] = {
+    "dataset": _load_episodes,
+    "imagined": _load_episodes,
+    "model": _load_model,
+}
+
+
+def load_artifact(name: str, path: Path, device: Any) -> Any:
+    return LOADERS[name](path, device)

@@ -51,6 +51,7 @@ class StageContext:
     log: StageLog
     args: Mapping[str, Any]
     env: Callable[[str], MbrlEnv]
+    device: Any
     stage: str
 
     def produce(self, name: str, value: Any) -> None:

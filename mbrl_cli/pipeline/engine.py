@@ -76,8 +76,11 @@ class Runner:
         run_name: str | None = None,
         inputs: dict[str, Any] | None = None,
         input_uris: dict[str, str] | None = None,
+        device: Any = "cpu",
     ) -> None:
+        seed_everything(config.seed)
         self.config = config
+        self.device = device
         self.spec = spec
         self.store = store
         self.preset = preset
@@ -98,6 +101,10 @@ class Runner:
         return self._guarded(lambda: self._pipeline_body(pipeline))
 
     def run_stage(self, stage: str) -> RunResult:
+        missing = [n for n in STAGES[stage].required_inputs if n not in self.state.artifacts]
+        if missing:
+            options = " and ".join(f"--{name}" for name in missing)
+            raise UserError(f"{stage} needs {options} (an artifact URI or a local path)")
         self._root = self._open_run(
             self.run_name or stage, {"mbrl.kind": "stage", "mbrl.stage": stage}
         )
@@ -157,6 +164,7 @@ class Runner:
             log=StageLog(run, self._root if run is not self._root else None, self.state),
             args=step.args,
             env=self._env,
+            device=self.device,
             stage=step.stage,
         )
         stage.run(ctx)

@@ -1,0 +1,77 @@
+"""Uniform sampling of fixed-length windows from episodes, as torch batches."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from mbrl_cli.data.episodes import Episodes
+from mbrl_cli.errors import UserError
+
+
+class SequenceSampler:
+    """Windows of `length` transitions (length+1 observations) from whole episodes.
+
+    Batch layout: obs [B, L+1, ...], actions [B, L, A], rewards [B, L], terminated [B, L].
+    Index arrays are built once per dataset version, so sampling is one fancy-index.
+    """
+
+    def __init__(
+        self, episodes: Episodes, length: int, device: torch.device, *, shorten: bool = False
+    ) -> None:
+        """With `shorten`, windows shrink to the longest episode when none is long enough
+        (early random data on tasks that end fast, such as InvertedPendulum)."""
+        self.device = device
+        self.flat = episodes.flat()
+        lengths = self.flat["episode_lengths"]
+        if shorten:
+            length = max(1, min(length, int(lengths.max())))
+        self.length = length
+        obs_offsets = np.concatenate([[0], np.cumsum(lengths + 1)[:-1]])
+        trans_offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        obs_starts, trans_starts = [], []
+        for steps, o, t in zip(lengths, obs_offsets, trans_offsets, strict=True):
+            if steps >= length:
+                starts = np.arange(steps - length + 1)
+                obs_starts.append(o + starts)
+                trans_starts.append(t + starts)
+        if not obs_starts:
+            raise UserError(f"no episode has {length} transitions, the model's sequence length")
+        self.obs_starts = np.concatenate(obs_starts)
+        self.trans_starts = np.concatenate(trans_starts)
+
+    @property
+    def num_windows(self) -> int:
+        return len(self.obs_starts)
+
+    def batch(self, index: np.ndarray) -> dict[str, torch.Tensor]:
+        obs_idx = self.obs_starts[index][:, None] + np.arange(self.length + 1)
+        trans_idx = self.trans_starts[index][:, None] + np.arange(self.length)
+        out = {
+            "obs": self.flat["observations"][obs_idx],
+            "actions": self.flat["actions"][trans_idx],
+            "rewards": self.flat["rewards"][trans_idx],
+            "terminated": self.flat["terminated"][trans_idx],
+        }
+        if "states" in self.flat:
+            out["states"] = self.flat["states"][obs_idx]
+        return {k: torch.as_tensor(v, device=self.device) for k, v in out.items()}
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        return self.batch(rng.integers(self.num_windows, size=batch_size))
+
+
+def split_episodes(
+    episodes: Episodes, fraction: float, rng: np.random.Generator
+) -> tuple[Episodes, Episodes]:
+    """Held-out whole episodes (never windows of a training episode); with too few
+    episodes to spare, validation falls back to the training set."""
+    count = len(episodes)
+    n_val = int(round(fraction * count))
+    if fraction == 0 or n_val == 0 or n_val >= count:
+        return episodes, episodes
+    order = rng.permutation(count)
+    train, val = Episodes(), Episodes()
+    for rank, index in enumerate(order):
+        (val if rank < n_val else train).add(episodes[int(index)])
+    return train, val

@@ -1,0 +1,83 @@
+"""The `model` artifact: weights, optimizer state and the config and env facts that built
+them, so a checkpoint loads back into the same classes with no other input."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from mbrl_cli.config.schema import ModelConfig
+from mbrl_cli.data.episodes import file_digest
+from mbrl_cli.envs import EnvSpec
+from mbrl_cli.errors import UserError
+from mbrl_cli.models import build_model
+from mbrl_cli.models.interface import WorldModel
+from mbrl_cli.models.training import ModelTrainer
+
+FILE_NAME = "model.pt"
+META_NAME = "meta.json"
+
+
+class ModelCheckpoint:
+    """A world model with its trainer, as it lives in a pipeline's loop state."""
+
+    kind = "model"
+
+    def __init__(self, model: WorldModel, cfg: ModelConfig, spec: EnvSpec) -> None:
+        self.model = model
+        self.cfg = cfg
+        self.spec = spec
+        self.trainer = ModelTrainer(model, cfg)
+
+    @classmethod
+    def fresh(cls, cfg: ModelConfig, spec: EnvSpec, device: torch.device) -> ModelCheckpoint:
+        return cls(build_model(cfg, spec).to(device), cfg, spec)
+
+    def payload(self) -> dict[str, Any]:
+        return {
+            "kind": self.cfg.kind,
+            "model_config": self.cfg.model_dump(mode="json"),
+            "env_spec": dataclasses.asdict(self.spec),
+            "state_dict": self.model.state_dict(),
+            "optimizer": self.trainer.optimizer.state_dict(),
+            "updates": self.trainer.total_updates,
+        }
+
+    def save(self, directory: Path) -> Path:
+        directory.mkdir(parents=True, exist_ok=True)
+        path = directory / FILE_NAME
+        torch.save(self.payload(), path)
+        meta = {"kind": self.kind, "model_kind": self.cfg.kind, "sha256": file_digest(path)}
+        (directory / META_NAME).write_text(json.dumps(meta, indent=2))
+        return path
+
+    @classmethod
+    def load(cls, path: Path, device: torch.device | str = "cpu") -> ModelCheckpoint:
+        path = Path(path)
+        file = path / FILE_NAME if path.is_dir() else path
+        if not file.is_file():
+            raise UserError(f"model checkpoint not found: {file}")
+        meta_path = file.parent / META_NAME
+        if meta_path.is_file():
+            recorded = json.loads(meta_path.read_text()).get("sha256")
+            if recorded and recorded != file_digest(file):
+                raise UserError(f"model checkpoint {file}: content digest does not match")
+        try:
+            payload = torch.load(file, map_location=device, weights_only=True)
+            cfg = ModelConfig.model_validate(payload["model_config"])
+            spec_fields = dict(payload["env_spec"])
+            spec_fields["obs_shape"] = tuple(spec_fields["obs_shape"])
+            spec = EnvSpec(**spec_fields)
+        except Exception as exc:
+            raise UserError(
+                f"model checkpoint {file} cannot be read ({type(exc).__name__})"
+            ) from None
+        checkpoint = cls(build_model(cfg, spec).to(device), cfg, spec)
+        checkpoint.model.load_state_dict(payload["state_dict"])
+        checkpoint.trainer.optimizer.load_state_dict(payload["optimizer"])
+        checkpoint.trainer.total_updates = int(payload["updates"])
+        return checkpoint

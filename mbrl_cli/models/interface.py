@@ -1,0 +1,79 @@
+"""The one world-model interface that `dream`, `train-actor` and `plan` consume.
+
+Every kind keeps its belief about the world in a flat latent tensor of shape
+[batch, latent_dim]: the normalized state for `mlp`, the SimNorm code for `tdmpc`, the
+deterministic GRU state concatenated with the stochastic state for `rssm`. Acting code
+only ever calls the methods below, so a planner runs on an RSSM and an actor trains in
+a TD-MPC latent space without knowing which kind it holds.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import torch
+from torch import Tensor, nn
+
+
+class WorldModel(nn.Module, ABC):
+    kind: str = ""
+    latent_dim: int
+    action_dim: int
+    has_value: bool = False
+    has_policy_prior: bool = False
+    has_decoder: bool = False
+
+    # -- perception -----------------------------------------------------------------
+    @abstractmethod
+    def initial_latent(self, obs: Tensor) -> Tensor:
+        """The latent at the first observation of an episode."""
+
+    def filter_latent(self, latent: Tensor, action: Tensor, obs: Tensor) -> Tensor:
+        """The latent after acting and then seeing `obs` (memoryless kinds just encode)."""
+        return self.initial_latent(obs)
+
+    def observe(self, obs: Tensor, actions: Tensor) -> Tensor:
+        """Latents for real sequences: obs [B, T+1, ...], actions [B, T, A] -> [B, T+1, D]."""
+        latent = self.initial_latent(obs[:, 0])
+        latents = [latent]
+        for t in range(actions.shape[1]):
+            latent = self.filter_latent(latent, actions[:, t], obs[:, t + 1])
+            latents.append(latent)
+        return torch.stack(latents, dim=1)
+
+    # -- imagination ----------------------------------------------------------------
+    @abstractmethod
+    def imagine_step(self, latent: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        """Next latent and the predicted reward of the transition, without observing."""
+
+    def continue_prob(self, latent: Tensor) -> Tensor:
+        """Probability the episode goes on from `latent` (1 for kinds without the head)."""
+        return torch.ones(latent.shape[0], device=latent.device)
+
+    def value(self, latent: Tensor) -> Tensor:
+        """Learned value of a latent, for kinds that have one (`has_value`)."""
+        raise TypeError(f"the {self.kind} world model has no value function")
+
+    def policy_prior(self, latent: Tensor, *, sample: bool = True) -> Tensor:
+        """Actions in [-1, 1] from the model's own policy (`has_policy_prior`)."""
+        raise TypeError(f"the {self.kind} world model has no policy prior")
+
+    def decode(self, latent: Tensor) -> Tensor:
+        """The observation a latent predicts (`has_decoder`): a state or a [0,1] frame."""
+        raise TypeError(f"the {self.kind} world model has no decoder")
+
+    def target_features(self, obs: Tensor) -> Tensor:
+        """What open-loop predictions are compared with, for kinds without a decoder."""
+        return self.initial_latent(obs)
+
+    # -- learning -------------------------------------------------------------------
+    @abstractmethod
+    def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        """Training loss on a batch of real sequences and its named components."""
+
+    def after_update(self) -> None:
+        """Hook after each optimizer step (e.g. slow-moving target networks)."""
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device

@@ -1,0 +1,136 @@
+"""Building blocks shared by the world models: MLPs, ensembles, SimNorm, conv nets."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+
+def mlp(
+    sizes: list[int], activation: type[nn.Module] = nn.ELU, norm: bool = False
+) -> nn.Sequential:
+    """Linear layers with LayerNorm+activation between them (none after the last)."""
+    layers: list[nn.Module] = []
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layers.append(nn.Linear(fan_in, fan_out))
+        if i < len(sizes) - 2:
+            if norm:
+                layers.append(nn.LayerNorm(fan_out))
+            layers.append(activation())
+    return nn.Sequential(*layers)
+
+
+class SimNorm(nn.Module):
+    """TD-MPC2's simplicial normalization: softmax over groups of `group` entries, which
+    keeps latents bounded and stops the dynamics from drifting over long rollouts."""
+
+    def __init__(self, group: int = 8) -> None:
+        super().__init__()
+        self.group = group
+
+    def forward(self, x: Tensor) -> Tensor:
+        shape = x.shape
+        return F.softmax(x.view(*shape[:-1], -1, self.group), dim=-1).view(shape)
+
+
+class EnsembleLinear(nn.Module):
+    """E independent linear layers applied as one batched matmul: input [E, B, in].
+
+    With `spectral_norm`, each member's weight is divided by its largest singular value,
+    estimated by one power iteration per training step (Miyato et al.), which bounds
+    the layer's Lipschitz constant by 1 and so the model's jaggedness.
+    """
+
+    def __init__(
+        self, members: int, fan_in: int, fan_out: int, spectral_norm: bool = False
+    ) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(fan_in)
+        self.weight = nn.Parameter(torch.empty(members, fan_in, fan_out).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.zeros(members, 1, fan_out))
+        self.spectral_norm = spectral_norm
+        if spectral_norm:
+            self.register_buffer("_u", F.normalize(torch.randn(members, fan_out), dim=-1))
+
+    def effective_weight(self) -> Tensor:
+        if not self.spectral_norm:
+            return self.weight
+        w = self.weight  # [E, in, out]
+        u = self._u
+        if self.training:
+            with torch.no_grad():
+                v = F.normalize(torch.einsum("eio,eo->ei", w, u), dim=-1)
+                u = F.normalize(torch.einsum("eio,ei->eo", w, v), dim=-1)
+                self._u.copy_(u)
+        v = F.normalize(torch.einsum("eio,eo->ei", w, u.detach()), dim=-1).detach()
+        sigma = torch.einsum("eo,eio,ei->e", u.detach(), w, v)
+        return w / sigma.clamp_min(1e-6)[:, None, None]
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.baddbmm(self.bias, x, self.effective_weight())
+
+
+class EnsembleMLP(nn.Module):
+    def __init__(self, members: int, sizes: list[int], spectral_norm: bool = False) -> None:
+        super().__init__()
+        self.members = members
+        self.layers = nn.ModuleList(
+            EnsembleLinear(members, a, b, spectral_norm)
+            for a, b in zip(sizes[:-1], sizes[1:], strict=True)
+        )
+
+    def forward(self, x: Tensor) -> Tensor:
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < len(self.layers) - 1:
+                x = F.silu(x)
+        return x
+
+
+class ConvEncoder(nn.Module):
+    """64x64x3 uint8 frames -> a feature vector (4 stride-2 convs, DreamerV1 shape)."""
+
+    def __init__(self, depth: int, out_dim: int, image_size: int = 64) -> None:
+        super().__init__()
+        chans = [3, depth, 2 * depth, 4 * depth, 8 * depth]
+        layers: list[nn.Module] = []
+        for a, b in zip(chans[:-1], chans[1:], strict=True):
+            layers += [nn.Conv2d(a, b, 4, stride=2, padding=1), nn.SiLU()]
+        self.net = nn.Sequential(*layers, nn.Flatten())
+        side = image_size // 16
+        self.out = nn.Linear(8 * depth * side * side, out_dim)
+
+    def forward(self, frames: Tensor) -> Tensor:
+        lead = frames.shape[:-3]
+        x = frames.reshape(-1, *frames.shape[-3:]).permute(0, 3, 1, 2).float() / 255.0 - 0.5
+        return self.out(self.net(x)).reshape(*lead, -1)
+
+
+class ConvDecoder(nn.Module):
+    """A feature vector -> a 64x64x3 frame in [0, 1] (mirror of the encoder)."""
+
+    def __init__(self, in_dim: int, depth: int, image_size: int = 64) -> None:
+        super().__init__()
+        self.side = image_size // 16
+        self.depth = depth
+        self.inp = nn.Linear(in_dim, 8 * depth * self.side * self.side)
+        chans = [8 * depth, 4 * depth, 2 * depth, depth]
+        layers: list[nn.Module] = []
+        for a, b in zip(chans[:-1], chans[1:], strict=True):
+            layers += [nn.ConvTranspose2d(a, b, 4, stride=2, padding=1), nn.SiLU()]
+        layers.append(nn.ConvTranspose2d(depth, 3, 4, stride=2, padding=1))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, features: Tensor) -> Tensor:
+        lead = features.shape[:-1]
+        x = self.inp(features.reshape(-1, features.shape[-1]))
+        x = x.view(-1, 8 * self.depth, self.side, self.side)
+        frames = self.net(x).permute(0, 2, 3, 1) + 0.5
+        return frames.reshape(*lead, *frames.shape[1:])
+
+
+def frames_to_unit(frames: Tensor) -> Tensor:
+    return frames.float() / 255.0

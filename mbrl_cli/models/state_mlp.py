@@ -1,0 +1,114 @@
+"""`mlp`: a state dynamics model of the PETS / MBPO family.
+
+An MLP (optionally an ensemble) maps a normalized (state, action) to the normalized
+state delta and the reward. The latent is the state itself. Because low error does not
+make a model controllable, it offers spectral normalization and a Jacobian penalty,
+and it measures its own jaggedness: the mean spectral norm of its Jacobian.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from mbrl_cli.config.schema import ModelConfig
+from mbrl_cli.envs import EnvSpec
+from mbrl_cli.models.interface import WorldModel
+from mbrl_cli.models.layers import EnsembleMLP
+
+
+class StateDynamicsModel(WorldModel):
+    kind = "mlp"
+    has_decoder = True
+    sequence_length = 1
+
+    def __init__(self, cfg: ModelConfig, spec: EnvSpec) -> None:
+        super().__init__()
+        if spec.is_pixels:
+            raise ValueError("model.kind=mlp models states; use tdmpc or rssm for pixels")
+        self.state_dim = spec.obs_shape[0]
+        self.action_dim = spec.action_dim
+        self.latent_dim = self.state_dim
+        self.members = cfg.mlp.ensemble
+        self.jacobian_penalty = cfg.mlp.jacobian_penalty
+        sizes = [self.state_dim + self.action_dim, *[cfg.hidden] * cfg.layers, self.state_dim + 1]
+        self.net = EnsembleMLP(self.members, sizes, spectral_norm=cfg.mlp.spectral_norm)
+        for name, dim in (("state", self.state_dim), ("delta", self.state_dim), ("reward", 1)):
+            self.register_buffer(f"{name}_mean", torch.zeros(dim))
+            self.register_buffer(f"{name}_std", torch.ones(dim))
+
+    # -- normalization --------------------------------------------------------------
+    def fit_normalizer(self, batch: dict[str, Tensor]) -> None:
+        """Statistics of the data a fit sees; recomputed as the replay grows."""
+        states, nexts, rewards = batch["obs"][:, 0], batch["obs"][:, 1], batch["rewards"][:, :1]
+        for name, values in (("state", states), ("delta", nexts - states), ("reward", rewards)):
+            getattr(self, f"{name}_mean").copy_(values.mean(0))
+            getattr(self, f"{name}_std").copy_(values.std(0).clamp_min(1e-4))
+
+    def _inputs(self, state: Tensor, action: Tensor) -> Tensor:
+        return torch.cat([(state - self.state_mean) / self.state_std, action], dim=-1)
+
+    def _members_forward(self, inputs: Tensor) -> Tensor:
+        """inputs [B, in] -> [B, out], particle i fixed to member i // (B / E) (TS-inf)."""
+        batch = inputs.shape[0]
+        if batch % self.members == 0:
+            out = self.net(inputs.view(self.members, batch // self.members, -1))
+            return out.reshape(batch, -1)
+        return self.net(inputs.expand(self.members, *inputs.shape)).mean(0)
+
+    # -- the world-model interface --------------------------------------------------
+    def initial_latent(self, obs: Tensor) -> Tensor:
+        return obs.float()
+
+    def imagine_step(self, latent: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        out = self._members_forward(self._inputs(latent, action))
+        next_state = latent + out[:, :-1] * self.delta_std + self.delta_mean
+        reward = out[:, -1] * self.reward_std[0] + self.reward_mean[0]
+        return next_state, reward
+
+    def decode(self, latent: Tensor) -> Tensor:
+        return latent
+
+    def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        state, next_state = batch["obs"][:, 0], batch["obs"][:, 1]
+        inputs = self._inputs(state, batch["actions"][:, 0])
+        target = torch.cat(
+            [
+                (next_state - state - self.delta_mean) / self.delta_std,
+                ((batch["rewards"][:, :1] - self.reward_mean) / self.reward_std),
+            ],
+            dim=-1,
+        )
+        if self.jacobian_penalty > 0:
+            inputs = inputs.detach().requires_grad_(True)
+        out = self.net(inputs.expand(self.members, *inputs.shape))  # every member, every sample
+        errors = (out - target) ** 2
+        dynamics_loss = errors[..., :-1].mean()
+        reward_loss = errors[..., -1].mean()
+        total = dynamics_loss + reward_loss
+        parts = {"dynamics_loss": dynamics_loss.item(), "reward_loss": reward_loss.item()}
+        if self.jacobian_penalty > 0:
+            # Hutchinson estimate of ||J||_F^2: E_v ||v^T J||^2 with v ~ N(0, I).
+            probe = torch.randn_like(out[..., :-1])
+            (vjp,) = torch.autograd.grad((out[..., :-1] * probe).sum(), inputs, create_graph=True)
+            penalty = (vjp**2).sum(-1).mean() / self.members
+            total = total + self.jacobian_penalty * penalty
+            parts["jacobian_penalty"] = penalty.item()
+        return total, parts
+
+    def jacobian_spectral_norm(self, states: Tensor, actions: Tensor) -> float:
+        """Mean over samples of the largest singular value of d(normalized delta)/d(input),
+        averaged over members: the lecture's 'accurate but too jagged to control' figure."""
+        from torch.func import jacrev, vmap
+
+        was_training = self.training
+        self.eval()
+        inputs = self._inputs(states, actions).detach()
+
+        def member_outputs(x: Tensor) -> Tensor:
+            return self.net(x.expand(self.members, 1, -1))[:, 0, :-1]  # [E, S]
+
+        jac = vmap(jacrev(member_outputs))(inputs)  # [B, E, S, S+A]
+        norms = torch.linalg.matrix_norm(jac, ord=2)
+        self.train(was_training)
+        return float(norms.detach().mean())

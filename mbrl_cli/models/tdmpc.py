@@ -1,0 +1,155 @@
+"""`tdmpc`: a TD-MPC2-style latent model, trained jointly over a short horizon.
+
+encoder (MLP for state, CNN for pixels) -> SimNorm latent z; dynamics d(z, a) -> z';
+reward R(z, a); an ensemble of Q(z, a) with slow targets (two sampled for the min);
+a tanh-Gaussian policy prior pi(z). Losses over H steps, weighted rho^t: latent
+consistency with the encoder of the real next observation, reward regression, TD
+targets for Q, and a policy that maximizes Q with an entropy bonus.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from mbrl_cli.config.schema import ModelConfig
+from mbrl_cli.envs import EnvSpec
+from mbrl_cli.models.interface import WorldModel
+from mbrl_cli.models.layers import ConvEncoder, EnsembleMLP, SimNorm, mlp
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
+
+
+class TDMPCModel(WorldModel):
+    kind = "tdmpc"
+    has_value = True
+    has_policy_prior = True
+
+    def __init__(self, cfg: ModelConfig, spec: EnvSpec) -> None:
+        super().__init__()
+        tc = cfg.tdmpc
+        if cfg.latent_dim % tc.simnorm_group:
+            raise ValueError("model.latent_dim must be a multiple of model.tdmpc.simnorm_group")
+        self.cfg = cfg
+        self.latent_dim = cfg.latent_dim
+        self.action_dim = spec.action_dim
+        self.sequence_length = tc.horizon
+        self.pixels = spec.is_pixels
+        hidden = [cfg.hidden] * max(cfg.layers - 1, 1)
+        latent, act = cfg.latent_dim, spec.action_dim
+        if self.pixels:
+            body: nn.Module = ConvEncoder(32, latent, spec.obs_shape[0])
+        else:
+            body = mlp([spec.obs_shape[0], *hidden, latent], nn.Mish, norm=True)
+        self.encoder = nn.Sequential(body, SimNorm(tc.simnorm_group))
+        self.dynamics = nn.Sequential(
+            mlp([latent + act, *hidden, latent], nn.Mish, norm=True), SimNorm(tc.simnorm_group)
+        )
+        self.reward_head = mlp([latent + act, *hidden, 1], nn.Mish, norm=True)
+        self.pi = mlp([latent, *hidden, 2 * act], nn.Mish, norm=True)
+        self.q = EnsembleMLP(tc.num_q, [latent + act, *hidden, 1])
+        self.q_target = copy.deepcopy(self.q).requires_grad_(False)
+        self.register_buffer("q_scale", torch.ones(()))
+
+    # -- pieces ---------------------------------------------------------------------
+    def _q_all(self, z: Tensor, a: Tensor, net: nn.Module | None = None) -> Tensor:
+        x = torch.cat([z, a], dim=-1)
+        net = net or self.q
+        return net(x.expand(self.cfg.tdmpc.num_q, *x.shape))[..., 0]  # [num_q, B]
+
+    def _pi(self, z: Tensor, sample: bool) -> tuple[Tensor, Tensor]:
+        mean, log_std = self.pi(z).chunk(2, dim=-1)
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
+        eps = torch.randn_like(mean) if sample else torch.zeros_like(mean)
+        pre = mean + eps * log_std.exp()
+        action = torch.tanh(pre)
+        log_prob = (-0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        log_prob = log_prob - torch.log((1 - action**2).clamp_min(1e-6)).sum(-1)
+        return action, log_prob
+
+    # -- the world-model interface --------------------------------------------------
+    def initial_latent(self, obs: Tensor) -> Tensor:
+        return self.encoder(obs if self.pixels else obs.float())
+
+    def imagine_step(self, latent: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        x = torch.cat([latent, action], dim=-1)
+        return self.dynamics(x), self.reward_head(x)[:, 0]
+
+    def value(self, latent: Tensor) -> Tensor:
+        action, _ = self._pi(latent, sample=False)
+        return self._q_all(latent, action).mean(0)
+
+    def policy_prior(self, latent: Tensor, *, sample: bool = True) -> Tensor:
+        return self._pi(latent, sample)[0]
+
+    # -- learning -------------------------------------------------------------------
+    def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        tc, gamma = self.cfg.tdmpc, self.cfg.discount
+        obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
+        not_done = 1.0 - batch["terminated"].float()
+        horizon = actions.shape[1]
+        with torch.no_grad():
+            targets_z = self.encoder(obs[:, 1:].flatten(0, 1)).unflatten(
+                0, obs.shape[:1] + (horizon,)
+            )
+            next_a, _ = self._pi(targets_z.flatten(0, 1), sample=True)
+            q_next = self._q_all(targets_z.flatten(0, 1), next_a, self.q_target)
+            pick = torch.randperm(tc.num_q, device=q_next.device)[:2]
+            v_next = q_next[pick].min(0).values.unflatten(0, (obs.shape[0], horizon))
+            td_target = rewards + gamma * not_done * v_next
+        z = self.initial_latent(obs[:, 0])
+        zs, consistency, reward_loss, value_loss = [z], 0.0, 0.0, 0.0
+        for t in range(horizon):
+            weight = tc.rho**t
+            q_t = self._q_all(z, actions[:, t])
+            value_loss = value_loss + weight * ((q_t - td_target[:, t]) ** 2).mean()
+            z, r_hat = self.imagine_step(z, actions[:, t])
+            consistency = consistency + weight * ((z - targets_z[:, t]) ** 2).mean()
+            reward_loss = reward_loss + weight * ((r_hat - rewards[:, t]) ** 2).mean()
+            zs.append(z)
+        # Policy prior: maximize Q (scaled by its running range) plus entropy, on detached
+        # latents, through detached Q weights so only pi learns from this term.
+        pz = torch.stack(zs[:-1], 1).detach().flatten(0, 1)
+        pi_a, log_prob = self._pi(pz, sample=True)
+        q_pi = self._q_all(pz, pi_a, _Frozen(self.q)).mean(0)
+        if self.training:
+            spread = torch.quantile(q_pi, 0.95) - torch.quantile(q_pi, 0.05)
+            self.q_scale.lerp_(spread.detach().clamp_min(1.0), 0.01)
+        pi_loss = (-(q_pi / self.q_scale) + tc.entropy_coef * log_prob).mean()
+        total = (
+            tc.consistency_coef * consistency
+            + tc.reward_coef * reward_loss
+            + tc.value_coef * value_loss
+            + pi_loss
+        ) / horizon
+        return total, {
+            "consistency_loss": consistency.item() / horizon,
+            "reward_loss": reward_loss.item() / horizon,
+            "value_loss": value_loss.item() / horizon,
+            "pi_loss": pi_loss.item(),
+        }
+
+    @torch.no_grad()
+    def after_update(self) -> None:
+        tau = self.cfg.tdmpc.tau
+        for target, source in zip(self.q_target.parameters(), self.q.parameters(), strict=True):
+            target.lerp_(source, tau)
+
+
+class _Frozen(nn.Module):
+    """Runs an EnsembleMLP with detached weights: gradients reach its input only."""
+
+    def __init__(self, net: EnsembleMLP) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: Tensor) -> Tensor:
+        for i, layer in enumerate(self.net.layers):
+            x = torch.baddbmm(layer.bias.detach(), x, layer.effective_weight().detach())
+            if i < len(self.net.layers) - 1:
+                x = F.silu(x)
+        return x

@@ -1,0 +1,61 @@
+"""fit-model: fit (or keep fitting) a world model on the real episodes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mbrl_cli.data.sequences import SequenceSampler
+from mbrl_cli.errors import UserError
+from mbrl_cli.models.checkpoint import ModelCheckpoint
+from mbrl_cli.models.state_mlp import StateDynamicsModel
+from mbrl_cli.pipeline.context import StageContext
+from mbrl_cli.stages.registry import register_stage
+
+SMOOTHNESS_SAMPLES = 256
+
+
+def model_for(ctx: StageContext) -> ModelCheckpoint:
+    """The model in the loop state (or given as --model), else a fresh one of model.kind."""
+    checkpoint = ctx.state.artifacts.get("model")
+    if checkpoint is None:
+        try:
+            return ModelCheckpoint.fresh(ctx.config.model, ctx.spec, ctx.device)
+        except ValueError as exc:
+            raise UserError(f"model.kind: {exc}") from None
+    if checkpoint.cfg.kind != ctx.config.model.kind:
+        raise UserError(
+            f"model.kind is {ctx.config.model.kind} but the given model is {checkpoint.cfg.kind}"
+        )
+    return checkpoint
+
+
+@register_stage(
+    "fit-model",
+    inputs=("dataset", "model"),
+    required_inputs=("dataset",),
+    summary_metrics=("model/train_loss", "model/val_loss", "model/jacobian_spectral_norm"),
+)
+def fit_model(ctx: StageContext) -> None:
+    """Fit the world model to real episodes (continuing from --model when given)."""
+    dataset = ctx.state.artifacts["dataset"]
+    checkpoint = model_for(ctx)
+    report = checkpoint.trainer.fit(
+        dataset, ctx.state.rng, lambda values, update: ctx.log.metrics(values, step=update)
+    )
+    metrics = {
+        "model/train_loss": report.train_loss,
+        "model/val_loss": report.val_loss,
+        "model/updates": float(checkpoint.trainer.total_updates),
+        "model/updates_per_s": report.updates_per_s,
+        "model/fit_seconds": report.seconds,
+        **{f"model/{k}": v for k, v in report.parts.items()},
+    }
+    if isinstance(checkpoint.model, StateDynamicsModel):
+        sampler = SequenceSampler(dataset, 1, ctx.device)
+        index = ctx.state.rng.integers(sampler.num_windows, size=SMOOTHNESS_SAMPLES)
+        batch = sampler.batch(np.asarray(index))
+        metrics["model/jacobian_spectral_norm"] = checkpoint.model.jacobian_spectral_norm(
+            batch["obs"][:, 0].float(), batch["actions"][:, 0].float()
+        )
+    ctx.log.metrics(metrics)
+    ctx.produce("model", checkpoint)
