@@ -6,6 +6,7 @@ import json
 
 import pytest
 import yaml
+from pydantic import ValidationError
 
 from mbrl_cli.config import flatten_config, list_presets, resolve_config
 from mbrl_cli.config.resolve import parse_override
@@ -45,7 +46,7 @@ def test_bad_overrides_name_the_key(override: str, named: str) -> None:
 
 def test_configs_are_frozen() -> None:
     config = resolve_config("quickstart")
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         config.collect.steps = 5  # type: ignore[misc]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import mlflow
 import numpy as np
@@ -46,7 +47,7 @@ def test_quickstart_parent_nested_params_metrics_tags(cli, client, tracking_uri)
     config_path = mlflow.artifacts.download_artifacts(
         run_id=parent.info.run_id, artifact_path="config.yaml", tracking_uri=tracking_uri
     )
-    assert "Pendulum-v1" in open(config_path).read()
+    assert "Pendulum-v1" in Path(config_path).read_text()
 
     dataset_uri = summary["artifacts"]["dataset"]
     local = mlflow.artifacts.download_artifacts(artifact_uri=dataset_uri, tracking_uri=tracking_uri)
