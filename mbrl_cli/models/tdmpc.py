@@ -117,8 +117,8 @@ class TDMPCModel(WorldModel):
         pi_a, log_prob = self._pi(pz, sample=True)
         q_pi = self._q_all(pz, pi_a, _Frozen(self.q)).mean(0)
         if self.training:
-            spread = torch.quantile(q_pi, 0.95) - torch.quantile(q_pi, 0.05)
-            self.q_scale.lerp_(spread.detach().clamp_min(1.0), 0.01)
+            q_range = torch.quantile(q_pi, 0.95) - torch.quantile(q_pi, 0.05)
+            self.q_scale.lerp_(q_range.detach().clamp_min(1.0), 0.01)
         pi_loss = (-(q_pi / self.q_scale) + tc.entropy_coef * log_prob).mean()
         total = (
             tc.consistency_coef * consistency
@@ -126,8 +126,12 @@ class TDMPCModel(WorldModel):
             + tc.value_coef * value_loss
             + pi_loss
         ) / horizon
+        spread = targets_z.var(0).mean().clamp_min(1e-8)
         return total, {
             "consistency_loss": consistency.item() / horizon,
+            # The same error relative to how spread out the latents are: a raw error can
+            # shrink by collapsing every latent onto one point.
+            "consistency_relative": consistency.item() / horizon / spread.item(),
             "reward_loss": reward_loss.item() / horizon,
             "value_loss": value_loss.item() / horizon,
             "pi_loss": pi_loss.item(),

@@ -1,0 +1,40 @@
+"""Known systems for tests: data whose true dynamics we can write down."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mbrl_cli.data import Episodes
+from mbrl_cli.envs import EnvSpec
+
+A = np.array([[1.0, 0.1], [-0.1, 0.95]])
+B = np.array([[0.0], [0.1]])
+
+
+def linear_spec(horizon: int = 50) -> EnvSpec:
+    return EnvSpec("linear", "state", (2,), "float32", 1, 2, 0, 1, horizon)
+
+
+def linear_episodes(count: int, steps: int, seed: int = 0) -> Episodes:
+    """x' = A x + B u, reward -|x|^2, random actions in [-1, 1]."""
+    rng = np.random.default_rng(seed)
+    episodes = Episodes()
+    for _ in range(count):
+        x = rng.uniform(-1, 1, size=2)
+        xs, us, rs = [x], [], []
+        for _ in range(steps):
+            u = rng.uniform(-1, 1, size=1)
+            rs.append(-float(x @ x))
+            x = A @ x + B @ u
+            xs.append(x)
+            us.append(u)
+        episodes.add(
+            {
+                "observations": np.array(xs, dtype=np.float32),
+                "actions": np.array(us, dtype=np.float32),
+                "rewards": np.array(rs, dtype=np.float32),
+                "terminated": np.zeros(steps, dtype=bool),
+                "truncated": np.eye(1, steps, steps - 1, dtype=bool)[0],
+            }
+        )
+    return episodes

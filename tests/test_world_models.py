@@ -1,0 +1,216 @@
+"""World models learn known systems, measure compounding error, and save/load exactly."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mbrl_cli.config.schema import EnvConfig, ModelConfig
+from mbrl_cli.data.sequences import SequenceSampler
+from mbrl_cli.envs import describe_env, make_env
+from mbrl_cli.models.checkpoint import ModelCheckpoint
+from mbrl_cli.policies import RandomPolicy
+from mbrl_cli.stages.dream import open_loop_errors
+from mbrl_cli.stages.rollout import collect_steps
+from tests.conftest import TINY
+from tests.systems import linear_episodes, linear_spec
+
+CPU = torch.device("cpu")
+
+
+def _fit(cfg: ModelConfig, spec, episodes, seed: int = 0) -> ModelCheckpoint:
+    torch.manual_seed(seed)
+    checkpoint = ModelCheckpoint.fresh(cfg, spec, CPU)
+    checkpoint.trainer.fit(episodes, np.random.default_rng(seed), lambda m, s: None)
+    return checkpoint
+
+
+def _errors(checkpoint, episodes, horizon: int, seed: int = 1) -> np.ndarray:
+    sampler = SequenceSampler(episodes, horizon, CPU)
+    batch = sampler.sample(128, np.random.default_rng(seed))
+    checkpoint.model.eval()
+    with torch.no_grad():
+        errors, _, _ = open_loop_errors(checkpoint.model, batch, 1, horizon, pixels=False)
+    return errors
+
+
+@pytest.fixture(scope="module")
+def pendulum_data():
+    cfg = EnvConfig(id="Pendulum-v1")
+    spec = describe_env(cfg)
+    rng = np.random.default_rng(0)
+    with make_env(cfg) as env:
+        episodes, _ = collect_steps(env, RandomPolicy(spec.action_dim, rng), 4000, rng)
+    return spec, episodes
+
+
+def test_mlp_learns_a_known_linear_system() -> None:
+    episodes = linear_episodes(40, 50)
+    cfg = ModelConfig(kind="mlp", hidden=64, layers=2, lr=3e-3, mlp={"max_epochs": 60})
+    checkpoint = _fit(cfg, linear_spec(), episodes)
+    errors = _errors(checkpoint, linear_episodes(10, 50, seed=5), horizon=10)
+    state_var = np.var(episodes.flat()["observations"], axis=0).mean()
+    assert errors[0] < 1e-3 * state_var  # one step: near zero
+    assert errors[9] < 2e-2 * state_var  # ten steps open loop: still small
+
+
+def test_open_loop_error_grows_with_k_and_training_helps(pendulum_data) -> None:
+    spec, episodes = pendulum_data
+    cfg = ModelConfig(kind="mlp", hidden=128, layers=2, lr=2e-3, mlp={"max_epochs": 20})
+    untrained = ModelCheckpoint.fresh(cfg, spec, CPU)
+    untrained.model.fit_normalizer(SequenceSampler(episodes, 1, CPU).batch(np.arange(2000)))
+    trained = _fit(cfg, spec, episodes)
+    errors = _errors(trained, episodes, horizon=20)
+    assert errors[19] > 3 * errors[0]  # compounding
+    assert np.all(np.diff(errors[::5]) > 0)
+    assert errors[0] * 20 < _errors(untrained, episodes, horizon=1)[0]
+
+
+def test_spectral_norm_lowers_the_smoothness_figure(pendulum_data) -> None:
+    spec, episodes = pendulum_data
+    batch = SequenceSampler(episodes, 1, CPU).batch(np.arange(256))
+    figures = {}
+    for spectral in (False, True):
+        cfg = ModelConfig(kind="mlp", hidden=128, layers=2, lr=2e-3,
+                          mlp={"max_epochs": 10, "spectral_norm": spectral})  # fmt: skip
+        model = _fit(cfg, spec, episodes).model
+        figures[spectral] = model.jacobian_spectral_norm(batch["obs"][:, 0], batch["actions"][:, 0])
+    assert figures[True] < figures[False]
+
+
+def test_tdmpc_consistency_loss_falls(pendulum_data) -> None:
+    spec, episodes = pendulum_data
+    torch.manual_seed(0)
+    cfg = ModelConfig(kind="tdmpc", hidden=64, layers=2, latent_dim=32, lr=3e-4, batch_size=64)
+    checkpoint = ModelCheckpoint.fresh(cfg, spec, CPU)
+    sampler = SequenceSampler(episodes, 3, CPU)
+    rng = np.random.default_rng(0)
+    probe = sampler.sample(256, rng)
+    with torch.no_grad():
+        before = checkpoint.model.loss(probe)[1]
+    for update in range(400):
+        checkpoint.trainer._step(sampler.sample(64, rng))
+        if update == 99:
+            with torch.no_grad():
+                early = checkpoint.model.loss(probe)[1]
+    with torch.no_grad():
+        after = checkpoint.model.loss(probe)[1]
+    assert early["consistency_loss"] < 0.5 * before["consistency_loss"]
+    # Relative to the spread of the latents (which grows as reward and value shape them),
+    # the dynamics' prediction error keeps falling.
+    assert after["consistency_relative"] < 0.25 * before["consistency_relative"]
+
+
+def test_rssm_learns_to_reconstruct_pixels() -> None:
+    env_cfg = EnvConfig(id="InvertedPendulum-v5", obs="pixels")
+    spec = describe_env(env_cfg)
+    rng = np.random.default_rng(0)
+    with make_env(env_cfg) as env:
+        episodes, _ = collect_steps(env, RandomPolicy(spec.action_dim, rng), 300, rng)
+    torch.manual_seed(0)
+    cfg = ModelConfig(kind="rssm", hidden=64, batch_size=8,
+                      rssm={"deter": 64, "stoch": 8, "classes": 8, "cnn_depth": 8, "seq_len": 8})  # fmt: skip
+    checkpoint = ModelCheckpoint.fresh(cfg, spec, CPU)
+    sampler = SequenceSampler(episodes, 8, CPU, shorten=True)
+    probe = sampler.sample(16, rng)
+    before = checkpoint.model.loss(probe)[1]["reconstruction_loss"]
+    for _ in range(120):
+        checkpoint.trainer._step(sampler.sample(8, rng))
+    after = checkpoint.model.loss(probe)[1]["reconstruction_loss"]
+    assert after < 0.25 * before
+
+
+@pytest.mark.parametrize("kind", ["mlp", "tdmpc", "rssm"])
+def test_save_then_load_gives_identical_predictions(kind, tmp_path) -> None:
+    episodes = linear_episodes(6, 20)
+    cfg = ModelConfig(kind=kind, hidden=32, layers=2, latent_dim=16, updates=5, batch_size=8,
+                      mlp={"max_epochs": 2, "ensemble": 2}, rssm={"deter": 16, "seq_len": 5})  # fmt: skip
+    checkpoint = _fit(cfg, linear_spec(), episodes)
+    checkpoint.save(tmp_path / "model")
+    loaded = ModelCheckpoint.load(tmp_path / "model")
+    obs = torch.as_tensor(episodes[0]["observations"][:8])
+    actions = torch.as_tensor(episodes[0]["actions"][:8])
+    outputs = []
+    for model in (checkpoint.model, loaded.model):
+        model.eval()
+        torch.manual_seed(3)
+        with torch.no_grad():
+            latent, reward = model.imagine_step(model.initial_latent(obs), actions)
+        outputs.append((latent, reward))
+    torch.testing.assert_close(outputs[0][0], outputs[1][0], rtol=0, atol=0)
+    torch.testing.assert_close(outputs[0][1], outputs[1][1], rtol=0, atol=0)
+    assert loaded.trainer.total_updates == checkpoint.trainer.total_updates
+
+
+def test_tampered_checkpoint_is_refused(cli, tmp_path) -> None:
+    episodes = linear_episodes(4, 10)
+    cfg = ModelConfig(kind="mlp", hidden=16, layers=1, mlp={"max_epochs": 1})
+    _fit(cfg, linear_spec(), episodes).save(tmp_path / "model")
+    with (tmp_path / "model" / "model.pt").open("r+b") as handle:
+        handle.seek(100)
+        handle.write(b"\x00\x01\x02")
+    result = cli(
+        "dream", "pendulum-pets", "--model", str(tmp_path / "model"), "--dataset", str(tmp_path)
+    )
+    assert result.exit_code == 2
+    assert "digest" in result.stderr
+
+
+def test_fit_model_then_dream_through_run_uris(cli, client) -> None:
+    small = [*TINY, "collect.steps=400", "model.mlp.max_epochs=3", "model.hidden=32", "dream.horizon=10",
+             "dream.parallel=256"]  # fmt: skip
+    collected = json.loads(cli("collect", "pendulum-pets", *small, "--json").stdout)
+    fitted = cli(
+        "fit-model",
+        "pendulum-pets",
+        *small,
+        "--dataset",
+        collected["artifacts"]["dataset"],
+        "--json",
+    )
+    assert fitted.exit_code == 0, fitted.output
+    model_uri = json.loads(fitted.stdout)["artifacts"]["model"]
+    fit_run = client.get_run(json.loads(fitted.stdout)["run_id"])
+    for key in (
+        "model/train_loss",
+        "model/val_loss",
+        "model/jacobian_spectral_norm",
+        "model/updates_per_s",
+    ):
+        assert key in fit_run.data.metrics, key
+
+    dreamt = cli("dream", "pendulum-pets", *small, "--model", model_uri,
+                 "--dataset", collected["artifacts"]["dataset"], "--json")  # fmt: skip
+    assert dreamt.exit_code == 0, dreamt.output
+    summary = json.loads(dreamt.stdout)
+    history = client.get_metric_history(summary["run_id"], "dream/open_loop_error")
+    assert [m.step for m in history] == list(range(1, 11))  # one value per horizon k
+    assert "imagined" in summary["artifacts"]
+    assert client.list_artifacts(summary["run_id"], "plots")[0].path.endswith(".png")
+    run = client.get_run(summary["run_id"])
+    assert run.data.metrics["dream/transitions_per_s"] > 0
+
+
+def test_fit_model_without_a_dataset_is_exit_2(cli) -> None:
+    result = cli("fit-model", "pendulum-pets")
+    assert result.exit_code == 2
+    assert "--dataset" in result.stderr
+
+
+def test_pixel_rssm_dream_logs_a_gif(cli, client) -> None:
+    args = ["env.id=InvertedPendulum-v5", "env.obs=pixels", "collect.steps=120", "model.kind=rssm",
+            "model.hidden=32", "model.batch_size=4", "model.updates=3", "model.rssm.deter=32",
+            "model.rssm.cnn_depth=4", "model.rssm.seq_len=6", "dream.horizon=4", "dream.context=2",
+            "dream.parallel=32", "dream.start_states=4"]  # fmt: skip
+    result = cli("run", "pendulum-pets", *args, "--json")
+    assert result.exit_code == 0, result.output
+    parent = json.loads(result.stdout)["run_id"]
+    experiment = client.get_run(parent).info.experiment_id
+    dream_run = client.search_runs(
+        [experiment], f"tags.mlflow.parentRunId = '{parent}' and tags.`mbrl.stage` = 'dream'"
+    )[0]
+    gifs = client.list_artifacts(dream_run.info.run_id, "videos")
+    assert gifs and gifs[0].path.endswith("dream_vs_real.gif")
