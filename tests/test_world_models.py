@@ -111,8 +111,8 @@ def test_rssm_learns_to_reconstruct_pixels() -> None:
     with make_env(env_cfg) as env:
         episodes, _ = collect_steps(env, RandomPolicy(spec.action_dim, rng), 300, rng)
     torch.manual_seed(0)
-    cfg = ModelConfig(kind="rssm", hidden=64, batch_size=8,
-                      rssm={"deter": 64, "stoch": 8, "classes": 8, "cnn_depth": 8, "seq_len": 8})  # fmt: skip
+    rssm = {"deter": 64, "stoch": 8, "classes": 8, "cnn_depth": 8, "seq_len": 8}
+    cfg = ModelConfig(kind="rssm", hidden=64, batch_size=8, rssm=rssm)
     checkpoint = ModelCheckpoint.fresh(cfg, spec, CPU)
     sampler = SequenceSampler(episodes, 8, CPU, shorten=True)
     probe = sampler.sample(16, rng)
@@ -126,8 +126,9 @@ def test_rssm_learns_to_reconstruct_pixels() -> None:
 @pytest.mark.parametrize("kind", ["mlp", "tdmpc", "rssm"])
 def test_save_then_load_gives_identical_predictions(kind, tmp_path) -> None:
     episodes = linear_episodes(6, 20)
-    cfg = ModelConfig(kind=kind, hidden=32, layers=2, latent_dim=16, updates=5, batch_size=8,
-                      mlp={"max_epochs": 2, "ensemble": 2}, rssm={"deter": 16, "seq_len": 5})  # fmt: skip
+    sizes = {"hidden": 32, "layers": 2, "latent_dim": 16, "updates": 5, "batch_size": 8}
+    mlp, rssm = {"max_epochs": 2, "ensemble": 2}, {"deter": 16, "seq_len": 5}
+    cfg = ModelConfig(kind=kind, mlp=mlp, rssm=rssm, **sizes)
     checkpoint = _fit(cfg, linear_spec(), episodes)
     checkpoint.save(tmp_path / "model")
     loaded = ModelCheckpoint.load(tmp_path / "model")
@@ -160,8 +161,8 @@ def test_tampered_checkpoint_is_refused(cli, tmp_path) -> None:
 
 
 def test_fit_model_then_dream_through_run_uris(cli, client) -> None:
-    small = [*TINY, "collect.steps=400", "model.mlp.max_epochs=3", "model.hidden=32", "dream.horizon=10",
-             "dream.parallel=256"]  # fmt: skip
+    small = [*TINY, "collect.steps=400", "model.mlp.max_epochs=3", "model.hidden=32",
+             "dream.horizon=10", "dream.parallel=256"]  # fmt: skip
     collected = json.loads(cli("collect", "pendulum-pets", *small, "--json").stdout)
     fitted = cli(
         "fit-model",

@@ -49,12 +49,16 @@ class StateDynamicsModel(WorldModel):
         return torch.cat([(state - self.state_mean) / self.state_std, action], dim=-1)
 
     def _members_forward(self, inputs: Tensor) -> Tensor:
-        """inputs [B, in] -> [B, out], particle i fixed to member i // (B / E) (TS-inf)."""
+        """inputs [B, in] -> [B, out], particle i fixed to member i // ceil(B / E) (the
+        TS-inf propagation of PETS); the batch is padded to a multiple of E so that every
+        particle costs one member's forward pass, not E of them."""
         batch = inputs.shape[0]
-        if batch % self.members == 0:
-            out = self.net(inputs.view(self.members, batch // self.members, -1))
-            return out.reshape(batch, -1)
-        return self.net(inputs.expand(self.members, *inputs.shape)).mean(0)
+        per_member = -(-batch // self.members)
+        padding = per_member * self.members - batch
+        if padding:
+            inputs = torch.cat([inputs, inputs.new_zeros(padding, inputs.shape[1])])
+        out = self.net(inputs.view(self.members, per_member, -1))
+        return out.reshape(per_member * self.members, -1)[:batch]
 
     # -- the world-model interface --------------------------------------------------
     def initial_latent(self, obs: Tensor) -> Tensor:

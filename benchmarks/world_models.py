@@ -1,0 +1,131 @@
+"""World-model speed on this machine; prints one JSON object.
+
+- fit_mlp_10k: seconds to fit the default `mlp` (pendulum-pets) on 10k Pendulum transitions
+- dream: imagined transitions/s of the default CPU `mlp` and `tdmpc` models for a batch of
+  parallel dreams, and that rate as a fraction of the float32 matmul rate measured here
+- rssm_update: seconds per update on 16 sequences x 50 frames of 64x64x3
+
+    python benchmarks/world_models.py [--threads N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+from mbrl_cli.config import resolve_config
+from mbrl_cli.config.schema import EnvConfig
+from mbrl_cli.data.sequences import SequenceSampler
+from mbrl_cli.envs import describe_env, make_env
+from mbrl_cli.models.checkpoint import ModelCheckpoint
+from mbrl_cli.policies import RandomPolicy
+from mbrl_cli.stages.dream import dream_throughput
+from mbrl_cli.stages.rollout import collect_steps
+
+CPU = torch.device("cpu")
+
+
+def matmul_gflops(n: int = 1024, repeats: int = 20) -> float:
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    started = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    return 2 * n**3 * repeats / (time.perf_counter() - started) / 1e9
+
+
+def linear_flops(model: torch.nn.Module) -> int:
+    """Multiply-adds x2 of every Linear/EnsembleLinear weight one transition passes through."""
+    total = 0
+    for module in model.modules():
+        if isinstance(module, torch.nn.Linear):
+            total += 2 * module.in_features * module.out_features
+        elif module.__class__.__name__ == "EnsembleLinear":
+            total += 2 * module.weight.shape[1] * module.weight.shape[2]  # one member/particle
+    return total
+
+
+def collect(env_cfg: EnvConfig, steps: int, seed: int = 0):
+    spec = describe_env(env_cfg)
+    rng = np.random.default_rng(seed)
+    with make_env(env_cfg) as env:
+        episodes, _ = collect_steps(env, RandomPolicy(spec.action_dim, rng), steps, rng)
+    return spec, episodes
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--parallel", type=int, default=4096)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    result: dict = {"threads": args.threads, "matmul_gflops": matmul_gflops()}
+
+    pets = resolve_config("pendulum-pets")
+    spec, episodes = collect(pets.env, 10_000)
+    checkpoint = ModelCheckpoint.fresh(pets.model, spec, CPU)
+    started = time.perf_counter()
+    report = checkpoint.trainer.fit(episodes, np.random.default_rng(0), lambda m, s: None)
+    result["fit_mlp_10k"] = {
+        "seconds": time.perf_counter() - started,
+        "updates": report.updates,
+        "val_loss": report.val_loss,
+        "transitions": episodes.num_transitions,
+    }
+
+    starts = SequenceSampler(episodes, 1, CPU).sample(args.parallel, np.random.default_rng(1))[
+        "obs"
+    ][:, 0]
+    dream = {}
+    for kind, overrides in (("mlp", []), ("tdmpc", ["model.kind=tdmpc"])):
+        cfg = resolve_config("pendulum-pets", overrides).model
+        model = ModelCheckpoint.fresh(cfg, spec, CPU).model.eval()
+        with torch.no_grad():
+            rate = max(
+                dream_throughput(model, starts, 30, np.random.default_rng(2)) for _ in range(3)
+            )
+        flops = (
+            linear_flops(model.dynamics) + linear_flops(model.reward_head)
+            if kind == "tdmpc"
+            else linear_flops(model)
+        )
+        dream[kind] = {
+            "transitions_per_s": rate,
+            "flops_per_transition": flops,
+            "gflops": rate * flops / 1e9,
+            "fraction_of_matmul": rate * flops / 1e9 / result["matmul_gflops"],
+        }
+    result["dream"] = dream
+
+    pixel_cfg = resolve_config(
+        "pendulum-pets", ["env.id=InvertedPendulum-v5", "env.obs=pixels", "model.kind=rssm"]
+    )
+    pixel_spec = describe_env(pixel_cfg.env)
+    frames = torch.randint(0, 256, (16, 51, 64, 64, 3), dtype=torch.uint8)
+    batch = {
+        "obs": frames,
+        "actions": torch.rand(16, 50, pixel_spec.action_dim) * 2 - 1,
+        "rewards": torch.ones(16, 50),
+        "terminated": torch.zeros(16, 50, dtype=torch.bool),
+    }
+    rssm = ModelCheckpoint.fresh(pixel_cfg.model, pixel_spec, CPU)
+    rssm.trainer._step(batch)
+    started = time.perf_counter()
+    for _ in range(3):
+        rssm.trainer._step(batch)
+    result["rssm_update"] = {
+        "seconds_per_update": (time.perf_counter() - started) / 3,
+        "batch": "16x50x64x64x3",
+        "cnn_depth": pixel_cfg.model.rssm.cnn_depth,
+        "deter": pixel_cfg.model.rssm.deter,
+    }
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
