@@ -47,6 +47,12 @@ DatasetOpt = Annotated[
     str | None,
     typer.Option(help="Episodes to start from: runs:/<run_id>/dataset or a local path."),
 ]
+ActorOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="An actor (with its critic and world model): runs:/<run_id>/actor or a path."
+    ),
+]
 ModelOpt = Annotated[
     str | None,
     typer.Option(help="A world model: runs:/<run_id>/model or a local path."),
@@ -65,7 +71,8 @@ def _root(
         bool, typer.Option("--version", callback=_version, is_eager=True, help="Show the version.")
     ] = False,
 ) -> None:
-    """Stages: collect, fit-model, dream, evaluate. Pipelines chain them: `mbrl run PRESET`."""
+    """Stages: collect, fit-model, dream, train-actor, plan, evaluate; `mbrl run PRESET`
+    chains them into a pipeline."""
 
 
 def _fail(message: str, code: int) -> None:
@@ -100,13 +107,15 @@ def _execute(
         from mbrl_cli.pipeline.artifacts import load_artifact
         from mbrl_cli.pipeline.engine import RunFailed, Runner
         from mbrl_cli.pipeline.spec import load_pipeline
+        from mbrl_cli.stages.policies import check_acting
         from mbrl_cli.tracking import TrackingStore
 
         pipeline = load_pipeline(config.pipeline) if stage is None else None
+        given = {k: v for k, v in (inputs or {}).items() if v}
+        check_acting(config, pipeline.stage_names() if pipeline else [stage], given)
         spec = describe_env(config.env)
         device = resolve_device(config.device)
         store = TrackingStore(tracking_uri)
-        given = {k: v for k, v in (inputs or {}).items() if v}
         loaded = {k: load_artifact(k, store.fetch_artifact(v), device) for k, v in given.items()}
         runner = Runner(
             config,
@@ -156,15 +165,20 @@ def collect(
     preset: PresetArg,
     overrides: OverridesArg = None,
     dataset: DatasetOpt = None,
+    model: ModelOpt = None,
+    actor: ActorOpt = None,
     tracking_uri: TrackingUriOpt = None,
     experiment: ExperimentOpt = None,
     run_name: RunNameOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Gather real episodes (collect.steps) into artifact `dataset`, appending to --dataset."""
+    """Gather real episodes (collect.steps) with collect.policy into artifact `dataset`.
+
+    --dataset appends to earlier episodes; --model (planner) or --actor act."""
     _execute(
         preset, overrides, stage="collect", tracking_uri=tracking_uri, experiment=experiment,
-        run_name=run_name, as_json=as_json, inputs={"dataset": dataset},
+        run_name=run_name, as_json=as_json,
+        inputs={"dataset": dataset, "model": model, "actor": actor},
     )  # fmt: skip
 
 
@@ -172,15 +186,62 @@ def collect(
 def evaluate(
     preset: PresetArg,
     overrides: OverridesArg = None,
+    actor: ActorOpt = None,
+    model: ModelOpt = None,
     tracking_uri: TrackingUriOpt = None,
     experiment: ExperimentOpt = None,
     run_name: RunNameOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Real returns of evaluate.policy over evaluate.episodes fixed seeds."""
+    """Real returns of a policy over evaluate.episodes fixed seeds.
+
+    --actor evaluates that actor; --model plans with that model; else evaluate.policy."""
+    if actor and model is None:
+        overrides = [*(overrides or []), "evaluate.policy=actor"]
+    elif model and actor is None:
+        overrides = [*(overrides or []), "evaluate.policy=planner"]
     _execute(
         preset, overrides, stage="evaluate", tracking_uri=tracking_uri, experiment=experiment,
+        run_name=run_name, as_json=as_json, inputs={"actor": actor, "model": model},
+    )  # fmt: skip
+
+
+@app.command("train-actor")
+def train_actor(
+    preset: PresetArg,
+    overrides: OverridesArg = None,
+    model: ModelOpt = None,
+    dataset: DatasetOpt = None,
+    actor: ActorOpt = None,
+    tracking_uri: TrackingUriOpt = None,
+    experiment: ExperimentOpt = None,
+    run_name: RunNameOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Train an actor-critic in imagination (actor.*) into artifact `actor`."""
+    _execute(
+        preset, overrides, stage="train-actor", tracking_uri=tracking_uri, experiment=experiment,
         run_name=run_name, as_json=as_json,
+        inputs={"model": model, "dataset": dataset, "actor": actor},
+    )  # fmt: skip
+
+
+@app.command()
+def plan(
+    preset: PresetArg,
+    overrides: OverridesArg = None,
+    model: ModelOpt = None,
+    actor: ActorOpt = None,
+    tracking_uri: TrackingUriOpt = None,
+    experiment: ExperimentOpt = None,
+    run_name: RunNameOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Act in the real env by planning (plan.*) in --model's latent space; --actor adds
+    its critic as the value and its policy as the prior."""
+    _execute(
+        preset, overrides, stage="plan", tracking_uri=tracking_uri, experiment=experiment,
+        run_name=run_name, as_json=as_json, inputs={"model": model, "actor": actor},
     )  # fmt: skip
 
 

@@ -28,3 +28,30 @@ def open_loop_error_plot(
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def plan_paths_plot(
+    candidates: list[np.ndarray],
+    chosen: list[np.ndarray],
+    real: np.ndarray,
+    goal: np.ndarray,
+    path: Path,
+) -> Path:
+    """The lecture's picture: candidate imagined paths (faint), the chosen imagined plans
+    (dashed), the path the robot really took (solid) and the goal."""
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for line in candidates:
+        ax.plot(line[:, 0], line[:, 1], color="tab:gray", alpha=0.15, lw=0.8)
+    for i, line in enumerate(chosen):
+        ax.plot(line[:, 0], line[:, 1], "--", color="tab:orange", lw=1.2,
+                label="chosen imagined plan" if i == 0 else None)  # fmt: skip
+    ax.plot(real[:, 0], real[:, 1], "-", color="tab:red", lw=2, label="real path")
+    ax.plot(real[0, 0], real[0, 1], "o", color="tab:red")
+    ax.plot(goal[0], goal[1], "*", color="tab:cyan", ms=16, label="goal")
+    ax.set(xlabel="x", ylabel="y", title="imagined plans vs the real path")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

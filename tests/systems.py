@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from mbrl_cli.data import Episodes
 from mbrl_cli.envs import EnvSpec
+from mbrl_cli.models.interface import WorldModel
 
 A = np.array([[1.0, 0.1], [-0.1, 0.95]])
 B = np.array([[0.0], [0.1]])
@@ -38,3 +40,32 @@ def linear_episodes(count: int, steps: int, seed: int = 0) -> Episodes:
             }
         )
     return episodes
+
+
+class KnownModel(WorldModel):
+    """A world model we wrote down: x' = x + step * u, reward and value given as functions.
+    The latent is the state itself."""
+
+    kind = "known"
+
+    def __init__(self, dim: int, reward_fn, value_fn=None, step: float = 0.5) -> None:
+        super().__init__()
+        self.latent_dim = self.action_dim = dim
+        self.step = step
+        self.reward_fn = reward_fn
+        self.value_fn = value_fn
+        self.has_value = value_fn is not None
+        self._anchor = torch.nn.Parameter(torch.zeros(()))  # gives the model a device
+
+    def initial_latent(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs.float()
+
+    def imagine_step(self, latent, action):
+        nxt = latent + self.step * action
+        return nxt, self.reward_fn(nxt, action)
+
+    def value(self, latent):
+        return self.value_fn(latent)
+
+    def loss(self, batch):
+        return self._anchor * 0.0, {}

@@ -37,7 +37,7 @@ class CollectConfig(Section):
     seed_steps: int = Field(
         0, ge=0, description="Real env steps of random data before an online loop starts."
     )
-    policy: Literal["random"] = Field("random", description="Behaviour policy.")
+    policy: Literal["random", "planner", "actor"] = Field("random", description="Behaviour policy.")
     exploration_noise: float = Field(
         0.3, ge=0.0, le=2.0, description="Std of Gaussian action noise for learned policies."
     )
@@ -48,7 +48,9 @@ class EvaluateConfig(Section):
     seed: int = Field(
         1_000_000, ge=0, description="Episode i is reset with seed+i: the same for every run."
     )
-    policy: Literal["random"] = Field("random", description="Policy to evaluate.")
+    policy: Literal["random", "planner", "actor"] = Field(
+        "random", description="Policy to evaluate."
+    )
     every: int = Field(
         0, ge=0, description="Inside a loop: evaluate every this many real steps (0: each pass)."
     )
@@ -116,6 +118,39 @@ class DreamConfig(Section):
     gif: bool = Field(True, description="Pixel models: real | reconstruction | dream GIF.")
 
 
+class PlanConfig(Section):
+    method: Literal["mppi", "cem"] = Field("mppi", description="Sampling-based planner.")
+    horizon: int = Field(3, ge=1, le=100, description="Planning horizon H (TD-MPC2: 3).")
+    use_value: bool = Field(True, description="Add gamma^H V(z_H) to each plan's score.")
+    iterations: int = Field(6, ge=1, le=50)
+    samples: int = Field(512, ge=2, description="Candidate action sequences per iteration.")
+    elites: int = Field(64, ge=1)
+    policy_samples: int = Field(24, ge=0, description="Candidates drawn from the policy prior.")
+    temperature: float = Field(0.5, gt=0.0, description="MPPI: weight exp(T * (score - max)).")
+    min_std: float = Field(0.05, gt=0.0)
+    max_std: float = Field(2.0, gt=0.0)
+    momentum: float = Field(0.0, ge=0.0, lt=1.0, description="CEM: keep this much of the old mean.")
+    warm_start: bool = Field(True, description="Start from the previous step's plan, shifted.")
+    discount: float = Field(0.99, gt=0.0, le=1.0)
+    episodes: int = Field(1, ge=1, description="Episodes the plan stage acts for.")
+
+
+class ActorConfig(Section):
+    horizon: int = Field(15, ge=1, le=200, description="Imagination horizon (Dreamer: 15).")
+    use_value: bool = Field(True, description="off: returns are truncated reward sums (myopic).")
+    return_lambda: float = Field(0.95, ge=0.0, le=1.0, description="lambda of the lambda-returns.")
+    discount: float = Field(0.99, gt=0.0, le=1.0)
+    updates: int = Field(100, ge=0, description="Actor-critic updates per train-actor call.")
+    batch_size: int = Field(256, ge=1, description="Real start latents per update.")
+    hidden: int = Field(256, ge=8)
+    layers: int = Field(2, ge=1, le=6)
+    actor_lr: float = Field(3e-4, gt=0.0)
+    critic_lr: float = Field(3e-4, gt=0.0)
+    entropy_coef: float = Field(3e-4, ge=0.0)
+    slow_critic_tau: float = Field(0.02, gt=0.0, le=1.0)
+    grad_clip: float = Field(100.0, gt=0.0)
+
+
 class LoopConfig(Section):
     env_steps: int = Field(
         0, ge=0, description="Real env step budget of a pipeline's loop (seed steps included)."
@@ -136,3 +171,5 @@ class RunConfig(Section):
     loop: LoopConfig = LoopConfig()
     model: ModelConfig = ModelConfig()
     dream: DreamConfig = DreamConfig()
+    plan: PlanConfig = PlanConfig()
+    actor: ActorConfig = ActorConfig()

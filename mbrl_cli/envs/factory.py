@@ -176,3 +176,15 @@ def describe_env(cfg: EnvConfig) -> EnvSpec:
     """Shapes of the task, found by building it once: also the check that `env.id` exists."""
     with make_env(cfg) as env:
         return env.describe()
+
+
+def effector_positions(env_id: str, states: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Where the robot's effector is and where its goal is, from low-dimensional states
+    [T, S] -> (positions [T, 2], goal [2]) in the task's x-y plane; None for other tasks."""
+    if env_id.startswith("Reacher"):
+        # obs: cos q (2), sin q (2), target xy (2), qvel (2), fingertip - target (2)
+        return states[:, 8:10] + states[:, 4:6], states[0, 4:6]
+    if env_id.startswith("Fetch"):
+        # flattened obs: grip position first, desired goal appended last
+        return states[:, 0:2], states[0, -3:-1]
+    return None

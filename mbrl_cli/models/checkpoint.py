@@ -68,16 +68,27 @@ class ModelCheckpoint:
                 raise UserError(f"model checkpoint {file}: content digest does not match")
         try:
             payload = torch.load(file, map_location=device, weights_only=True)
-            cfg = ModelConfig.model_validate(payload["model_config"])
-            spec_fields = dict(payload["env_spec"])
-            spec_fields["obs_shape"] = tuple(spec_fields["obs_shape"])
-            spec = EnvSpec(**spec_fields)
         except Exception as exc:
             raise UserError(
                 f"model checkpoint {file} cannot be read ({type(exc).__name__})"
             ) from None
-        checkpoint = cls(build_model(cfg, spec).to(device), cfg, spec)
-        checkpoint.model.load_state_dict(payload["state_dict"])
-        checkpoint.trainer.optimizer.load_state_dict(payload["optimizer"])
+        return cls.from_payload(payload, device, str(file))
+
+    @classmethod
+    def from_payload(
+        cls, payload: dict[str, Any], device: torch.device | str, where: str = "checkpoint"
+    ) -> ModelCheckpoint:
+        try:
+            cfg = ModelConfig.model_validate(payload["model_config"])
+            spec_fields = dict(payload["env_spec"])
+            spec_fields["obs_shape"] = tuple(spec_fields["obs_shape"])
+            spec = EnvSpec(**spec_fields)
+            checkpoint = cls(build_model(cfg, spec).to(device), cfg, spec)
+            checkpoint.model.load_state_dict(payload["state_dict"])
+            checkpoint.trainer.optimizer.load_state_dict(payload["optimizer"])
+        except Exception as exc:
+            raise UserError(
+                f"model {where} does not match its config ({type(exc).__name__})"
+            ) from None
         checkpoint.trainer.total_updates = int(payload["updates"])
         return checkpoint

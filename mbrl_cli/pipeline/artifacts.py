@@ -19,7 +19,14 @@ def _load_model(path: Path, device: Any) -> Any:
     return ModelCheckpoint.load(path, device)
 
 
+def _load_actor(path: Path, device: Any) -> Any:
+    from mbrl_cli.actor_critic.checkpoint import ActorCheckpoint
+
+    return ActorCheckpoint.load(path, device)
+
+
 LOADERS: dict[str, Callable[[Path, Any], Any]] = {
+    "actor": _load_actor,
     "dataset": _load_episodes,
     "imagined": _load_episodes,
     "model": _load_model,

@@ -7,12 +7,16 @@ import time
 from mbrl_cli.console import progress_bar
 from mbrl_cli.data import Episodes
 from mbrl_cli.pipeline.context import StageContext
-from mbrl_cli.stages.policies import build_policy
+from mbrl_cli.stages.policies import build_policy, policy_metrics
 from mbrl_cli.stages.registry import register_stage
 from mbrl_cli.stages.rollout import collect_steps
 
 
-@register_stage("collect", inputs=("dataset",), summary_metrics=("collect/return_mean",))
+@register_stage(
+    "collect",
+    inputs=("dataset", "model", "actor"),
+    summary_metrics=("collect/return_mean", "plan/ms_per_action"),
+)
 def collect(ctx: StageContext) -> None:
     """Gather real transitions with a behaviour policy (random seed data with seed_phase)."""
     cfg = ctx.config.collect
@@ -20,7 +24,8 @@ def collect(ctx: StageContext) -> None:
     budget = cfg.seed_steps if seed_phase else cfg.steps
     if budget == 0:
         return
-    policy = build_policy(ctx, "random" if seed_phase else cfg.policy, ctx.state.rng)
+    name = "random" if seed_phase else cfg.policy
+    policy = build_policy(ctx, name, ctx.state.rng, noise=cfg.exploration_noise)
     started = time.perf_counter()
     with progress_bar("collect", total=budget) as advance:
         new, spent = collect_steps(ctx.env("train"), policy, budget, ctx.state.rng, on_step=advance)
@@ -38,5 +43,6 @@ def collect(ctx: StageContext) -> None:
             "collect/episodes": float(len(new)),
             "collect/env_steps_per_s": spent / max(elapsed, 1e-9),
             "collect/dataset_transitions": float(dataset.num_transitions),
+            **policy_metrics(policy),
         }
     )

@@ -6,7 +6,7 @@ import numpy as np
 
 from mbrl_cli.pipeline.context import StageContext
 from mbrl_cli.pipeline.state import Evaluation
-from mbrl_cli.stages.policies import build_policy
+from mbrl_cli.stages.policies import build_policy, policy_metrics
 from mbrl_cli.stages.registry import register_stage
 from mbrl_cli.stages.rollout import run_episode
 from mbrl_cli.video import save_gif
@@ -21,7 +21,14 @@ def _due(ctx: StageContext) -> bool:
 
 
 @register_stage(
-    "evaluate", summary_metrics=("eval/return_mean", "eval/return_std", "eval/success_rate")
+    "evaluate",
+    inputs=("model", "actor"),
+    summary_metrics=(
+        "eval/return_mean",
+        "eval/return_std",
+        "eval/success_rate",
+        "plan/ms_per_action",
+    ),
 )
 def evaluate(ctx: StageContext) -> None:
     """Measure real returns (and success on goal tasks) at fixed evaluation seeds."""
@@ -49,6 +56,7 @@ def evaluate(ctx: StageContext) -> None:
         success_rate = float(np.mean([r.success for r in results]))
         metrics["eval/success_rate"] = success_rate
     ctx.log.metrics(metrics, parent=True)
+    ctx.log.metrics(policy_metrics(policy))
     ctx.state.evaluations.append(
         Evaluation(ctx.state.env_steps, metrics["eval/return_mean"], success_rate)
     )

@@ -1,0 +1,1 @@
+"""Dreamer's actor-critic, trained only on imagined rollouts of any world model."""

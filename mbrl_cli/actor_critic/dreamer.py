@@ -1,0 +1,153 @@
+"""The actor-critic update in imagination, Dreamer-style.
+
+From real latents, the actor imagines `horizon` steps through the world model. Targets
+are lambda-returns bootstrapped by the slow critic (or, with the value off, truncated
+reward sums: the myopic agent). The actor maximizes the normalized targets by
+backpropagating through the model's dynamics (continuous actions), plus an entropy
+bonus; the critic regresses the targets and is tracked by a slow copy. The world model
+itself is never updated here.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from mbrl_cli.actor_critic.networks import Actor, Critic
+from mbrl_cli.actor_critic.returns import PercentileScale, lambda_returns, truncated_returns
+from mbrl_cli.config.schema import ActorConfig
+from mbrl_cli.errors import NonFiniteLossError
+from mbrl_cli.models.interface import WorldModel
+
+
+@contextmanager
+def frozen(model: WorldModel) -> Iterator[None]:
+    """Gradients flow through the model to the actions, but never into its weights."""
+    flags = [p.requires_grad for p in model.parameters()]
+    model.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for param, flag in zip(model.parameters(), flags, strict=True):
+            param.requires_grad_(flag)
+
+
+@dataclass
+class Imagined:
+    latents: Tensor  # [H+1, B, D]
+    rewards: Tensor  # [H, B]
+    continues: Tensor  # [H, B]
+    log_probs: Tensor  # [H, B]
+
+
+class ActorCritic:
+    def __init__(
+        self, cfg: ActorConfig, latent_dim: int, action_dim: int, device: torch.device
+    ) -> None:
+        self.cfg = cfg
+        self.actor = Actor(latent_dim, action_dim, cfg.hidden, cfg.layers).to(device)
+        self.critic = Critic(latent_dim, cfg.hidden, cfg.layers).to(device)
+        self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
+        self.scale = PercentileScale()
+        self.updates = 0
+
+    def imagine(self, model: WorldModel, start: Tensor) -> Imagined:
+        latents, rewards, continues, log_probs = [start], [], [], []
+        z = start
+        for _ in range(self.cfg.horizon):
+            action, log_prob = self.actor(z)
+            z, reward = model.imagine_step(z, action)
+            latents.append(z)
+            rewards.append(reward)
+            continues.append(model.continue_prob(z))
+            log_probs.append(log_prob)
+        return Imagined(
+            torch.stack(latents),
+            torch.stack(rewards),
+            torch.stack(continues),
+            torch.stack(log_probs),
+        )
+
+    def targets(self, imagined: Imagined, values: Tensor) -> Tensor:
+        cfg = self.cfg
+        if cfg.use_value:
+            return lambda_returns(
+                imagined.rewards, values, imagined.continues, cfg.discount, cfg.return_lambda
+            )
+        return truncated_returns(imagined.rewards, imagined.continues, cfg.discount)
+
+    def update(self, model: WorldModel, start: Tensor) -> dict[str, float]:
+        """One actor and one critic step from start latents [B, D]."""
+        cfg = self.cfg
+        with frozen(model):
+            imagined = self.imagine(model, start.detach())
+            values = self.slow_critic(imagined.latents)  # [H+1, B], gradient-free
+            returns = self.targets(imagined, values)
+            # Weight each step by the probability the episode is still going.
+            weights = torch.cumprod(
+                torch.cat([torch.ones_like(imagined.continues[:1]), imagined.continues[:-1]]), 0
+            ).detach()
+            scale = self.scale.update(returns)
+            entropy = -imagined.log_probs
+            actor_loss = -(weights * (returns / scale + cfg.entropy_coef * entropy)).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
+        self.actor_opt.step()
+
+        critic_inputs = imagined.latents[:-1].detach()
+        predicted = self.critic(critic_inputs)
+        target = returns.detach()
+        critic_loss = (
+            weights * ((predicted - target) ** 2 + (predicted - values[:-1].detach()) ** 2)
+        ).mean()
+        for name, loss in (("actor", actor_loss), ("critic", critic_loss)):
+            if not torch.isfinite(loss):
+                raise NonFiniteLossError(
+                    f"{name} loss is {loss.item()} at actor update {self.updates + 1}"
+                )
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.grad_clip)
+        self.critic_opt.step()
+        with torch.no_grad():
+            for slow, fast in zip(
+                self.slow_critic.parameters(), self.critic.parameters(), strict=True
+            ):
+                slow.lerp_(fast, cfg.slow_critic_tau)
+        self.updates += 1
+        return {
+            "actor/imagined_return": float(imagined.rewards.sum(0).mean()),
+            "actor/target_mean": float(returns.mean()),
+            "actor/actor_loss": actor_loss.item(),
+            "actor/critic_loss": critic_loss.item(),
+            "actor/entropy": float(entropy.mean()),
+            "actor/return_scale": float(scale),
+        }
+
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "slow_critic": self.slow_critic.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "return_range": self.scale.range.detach().cpu(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.slow_critic.load_state_dict(state["slow_critic"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.scale.range = state["return_range"]
+        self.updates = int(state["updates"])

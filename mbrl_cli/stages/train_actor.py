@@ -1,0 +1,55 @@
+"""train-actor: a Dreamer actor-critic trained only on imagined rollouts."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from mbrl_cli.actor_critic.checkpoint import ActorCheckpoint
+from mbrl_cli.data.sequences import SequenceSampler
+from mbrl_cli.pipeline.context import StageContext
+from mbrl_cli.stages.registry import register_stage
+
+CONTEXT = 16  # real steps the posterior of a recurrent model sees before a start latent
+
+
+def start_latents(ctx: StageContext, world, sampler: SequenceSampler, count: int) -> torch.Tensor:
+    """Latents of real states (the posterior's, for a recurrent model), [count, D]."""
+    windows = max(1, -(-count // (sampler.length + 1)))
+    batch = sampler.sample(windows, ctx.state.rng)
+    with torch.no_grad():
+        latents = world.observe(batch["obs"], batch["actions"]).flatten(0, 1)
+    pick = torch.as_tensor(
+        ctx.state.rng.permutation(latents.shape[0])[:count], device=latents.device
+    )
+    return latents[pick]
+
+
+@register_stage(
+    "train-actor",
+    inputs=("model", "dataset", "actor"),
+    required_inputs=("model", "dataset"),
+    summary_metrics=("actor/imagined_return", "actor/critic_loss"),
+)
+def train_actor(ctx: StageContext) -> None:
+    """Train the actor and critic inside the world model, from real start latents."""
+    cfg = ctx.config.actor
+    world, dataset = ctx.state.artifacts["model"], ctx.state.artifacts["dataset"]
+    checkpoint = ctx.state.artifacts.get("actor")
+    if checkpoint is None:
+        checkpoint = ActorCheckpoint.fresh(cfg, world, ctx.device)
+    checkpoint.world = world  # the model keeps learning; the actor follows the current one
+    model = world.model
+    model.eval()
+    length = CONTEXT if model.kind == "rssm" else 1
+    sampler = SequenceSampler(dataset, length, ctx.device, shorten=True)
+    history: list[dict[str, float]] = []
+    for _ in range(cfg.updates):
+        history.append(
+            checkpoint.agent.update(model, start_latents(ctx, model, sampler, cfg.batch_size))
+        )
+    if history:
+        keys = history[0].keys()
+        ctx.log.metrics({k: float(np.mean([h[k] for h in history[-20:]])) for k in keys})
+        ctx.log.metrics({"actor/updates": float(checkpoint.agent.updates)})
+    ctx.produce("actor", checkpoint)

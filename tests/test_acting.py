@@ -1,0 +1,147 @@
+"""Planners and the actor-critic on world models whose answers we know."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mbrl_cli.actor_critic.dreamer import ActorCritic
+from mbrl_cli.actor_critic.returns import lambda_returns, truncated_returns
+from mbrl_cli.config.schema import ActorConfig, PlanConfig
+from mbrl_cli.planning import Planner, TrajectoryScorer
+from tests.systems import KnownModel
+
+GOAL = torch.tensor([0.3, -0.2])
+
+
+def quadratic_reward(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    return -((x - GOAL) ** 2).sum(-1) - 0.1 * (u**2).sum(-1)
+
+
+def _optimum(model: KnownModel, start: torch.Tensor, horizon: int) -> tuple[torch.Tensor, float]:
+    """The known optimum of the quadratic cost, by gradient descent on the actions."""
+    actions = torch.zeros(horizon, 1, model.action_dim, requires_grad=True)
+    optimizer = torch.optim.LBFGS([actions], max_iter=200, line_search_fn="strong_wolfe")
+    scorer = TrajectoryScorer(model, 1.0, None, use_value=False)
+
+    def closure():
+        optimizer.zero_grad()
+        loss = -scorer(start, actions).total.sum()
+        loss.backward()
+        return loss
+
+    optimizer.step(closure)
+    with torch.no_grad():
+        return actions[:, 0].detach(), float(scorer(start, actions).total[0])
+
+
+@pytest.mark.parametrize("method", ["mppi", "cem"])
+def test_planner_finds_the_optimum_of_a_quadratic_cost(method: str) -> None:
+    torch.manual_seed(0)
+    model = KnownModel(2, quadratic_reward)
+    start = torch.zeros(2)
+    best_actions, best_score = _optimum(model, start, horizon=3)
+    assert best_actions.abs().max() < 1  # an interior optimum
+    cfg = PlanConfig(method=method, horizon=3, iterations=12, samples=512, elites=32,
+                     policy_samples=0, discount=1.0, min_std=0.01)  # fmt: skip
+    plan = Planner(cfg, TrajectoryScorer(model, 1.0, None, False), None, 2).plan(start)
+    torch.testing.assert_close(plan.actions[0], best_actions[0], atol=0.05, rtol=0)
+    assert plan.imagined_return == pytest.approx(best_score, abs=0.01)
+
+
+@pytest.mark.parametrize("method", ["mppi", "cem"])
+def test_warm_start_reduces_the_iterations_needed(method: str) -> None:
+    drift = torch.tensor([0.8, -0.6])  # the optimum keeps pushing the same way
+
+    def reward(x, u):
+        return -((u - drift) ** 2).sum(-1)
+
+    model = KnownModel(2, reward)
+    # Sampling narrower than the distance to the optimum: a cold start must travel there.
+    cfg = PlanConfig(method=method, horizon=3, iterations=10, samples=256, elites=32,
+                     policy_samples=0, discount=1.0, min_std=0.01, max_std=0.3)  # fmt: skip
+
+    def iterations_needed(warm: bool, seed: int) -> int:
+        for iterations in range(1, 11):
+            torch.manual_seed(seed)
+            planner = Planner(cfg, TrajectoryScorer(model, 1.0, None, False), None, 2)
+            state = torch.zeros(2)
+            if warm:  # the plan of the step before, shifted by one
+                first = planner.plan(state)
+                state = state + 0.5 * first.actions[0]
+            plan = planner.plan(state, iterations=iterations)
+            if (plan.actions[0] - drift).abs().max() < 0.05:
+                return iterations
+        return 11
+
+    cold = np.mean([iterations_needed(False, seed) for seed in range(6)])
+    warm = np.mean([iterations_needed(True, seed) for seed in range(6)])
+    assert warm < 0.6 * cold
+
+
+def _run_closed_loop(model: KnownModel, use_value: bool, steps: int = 12) -> float:
+    torch.manual_seed(0)
+    cfg = PlanConfig(horizon=3, iterations=6, samples=256, elites=32, policy_samples=0,
+                     use_value=use_value, discount=0.95)  # fmt: skip
+    scorer = TrajectoryScorer(model, cfg.discount, model.value if use_value else None, use_value)
+    planner = Planner(cfg, scorer, None, 1)
+    x = torch.zeros(1)
+    for _ in range(steps):
+        x = x + model.step * planner.plan(x).actions[0]
+    return float(x[0])
+
+
+def test_value_sees_the_reward_past_the_horizon() -> None:
+    # Reward only at x >= 2.5; three steps of at most 0.5 reach 1.5, so the goal lies
+    # past the horizon. The value (distance-to-goal shaped) covers what lies beyond.
+    def reward(x, u):
+        return (x[:, 0] >= 2.5).float() - 0.05 * (u**2).sum(-1)
+
+    def value(x):
+        return -torch.clamp(2.5 - x[:, 0], min=0.0) * 2
+
+    model = KnownModel(1, reward, value)
+    assert _run_closed_loop(model, use_value=True) >= 2.5
+    assert _run_closed_loop(model, use_value=False) < 1.0
+
+
+def test_planner_without_value_is_rejected_when_value_asked() -> None:
+    with pytest.raises(ValueError, match="use_value"):
+        TrajectoryScorer(KnownModel(1, quadratic_reward), 0.99, None, use_value=True)
+
+
+def test_truncated_targets_ignore_the_value_and_lambda_returns_use_it() -> None:
+    rewards = torch.ones(3, 1)
+    continues = torch.ones(3, 1)
+    values = torch.full((4, 1), 10.0)
+    truncated = truncated_returns(rewards, continues, 0.5)
+    torch.testing.assert_close(truncated[:, 0], torch.tensor([1.75, 1.5, 1.0]))
+    full = lambda_returns(rewards, values, continues, 0.5, 1.0)  # lambda=1: sum + gamma^H v
+    torch.testing.assert_close(full[0, 0], torch.tensor(1.75 + 0.125 * 10))
+
+    model = KnownModel(1, lambda x, u: -(x[:, 0] ** 2))
+    for use_value, expect_value in ((True, True), (False, False)):
+        agent = ActorCritic(ActorConfig(horizon=3, use_value=use_value), 1, 1, torch.device("cpu"))
+        imagined = agent.imagine(model, torch.ones(4, 1))
+        targets = agent.targets(imagined, torch.full((4, 4), 100.0))
+        assert bool(targets.mean() > 50) is expect_value
+
+
+def test_actor_critic_improves_its_imagined_return() -> None:
+    torch.manual_seed(0)
+    goal = 1.0
+    model = KnownModel(1, lambda x, u: -((x[:, 0] - goal) ** 2), step=0.3)
+    agent = ActorCritic(ActorConfig(horizon=10, updates=0, actor_lr=1e-3, critic_lr=1e-3),
+                        1, 1, torch.device("cpu"))  # fmt: skip
+    starts = torch.linspace(-1.5, 1.5, 128)[:, None]
+
+    def imagined_return() -> float:
+        with torch.no_grad():
+            return float(agent.imagine(model, starts).rewards.sum(0).mean())
+
+    before = imagined_return()
+    for _ in range(300):
+        agent.update(model, starts)
+    after = imagined_return()
+    assert after > before + 0.5 * abs(before)
