@@ -1,6 +1,6 @@
 """World-model speed on this machine; prints one JSON object.
 
-- fit_mlp_10k: seconds to fit the default `mlp` (pendulum-pets) on 10k Pendulum transitions
+- fit_mlp_10k: seconds to fit the default `mlp` (pendulum-diagnostics) on 10k Pendulum transitions
 - dream: imagined transitions/s of the default CPU `mlp` and `tdmpc` models for a batch of
   parallel dreams, and that rate as a fraction of the float32 matmul rate measured here
 - rssm_update: seconds per update on 16 sequences x 50 frames of 64x64x3
@@ -66,7 +66,7 @@ def main() -> None:
     torch.manual_seed(0)
     result: dict = {"threads": args.threads, "matmul_gflops": matmul_gflops()}
 
-    pets = resolve_config("pendulum-pets")
+    pets = resolve_config("pendulum-diagnostics")
     spec, episodes = collect(pets.env, 10_000)
     checkpoint = ModelCheckpoint.fresh(pets.model, spec, CPU)
     started = time.perf_counter()
@@ -83,7 +83,7 @@ def main() -> None:
     ][:, 0]
     dream = {}
     for kind, overrides in (("mlp", []), ("tdmpc", ["model.kind=tdmpc"])):
-        cfg = resolve_config("pendulum-pets", overrides).model
+        cfg = resolve_config("pendulum-diagnostics", overrides).model
         model = ModelCheckpoint.fresh(cfg, spec, CPU).model.eval()
         with torch.no_grad():
             rate = max(
@@ -103,7 +103,7 @@ def main() -> None:
     result["dream"] = dream
 
     pixel_cfg = resolve_config(
-        "pendulum-pets", ["env.id=InvertedPendulum-v5", "env.obs=pixels", "model.kind=rssm"]
+        "pendulum-diagnostics", ["env.id=InvertedPendulum-v5", "env.obs=pixels", "model.kind=rssm"]
     )
     pixel_spec = describe_env(pixel_cfg.env)
     frames = torch.randint(0, 256, (16, 51, 64, 64, 3), dtype=torch.uint8)

@@ -1,17 +1,35 @@
-description: Pendulum-v1, an mlp ensemble (PETS) fitted on random data, then dreams from it.
-pipeline: model-diagnostics
+description: Pendulum-v1 with PETS - an mlp ensemble planned with CEM, no value; online loop of 1,000 real steps.
+pipeline: pets
 seed: 0
+target_return: -200
 env:
   id: Pendulum-v1
 collect:
-  steps: 2000
+  seed_steps: 200          # random data before the first model
+  steps: 200               # real steps per loop pass (one episode)
+  policy: planner
+  exploration_noise: 0.0   # CEM's own sampling explores enough
+loop:
+  env_steps: 1000          # the real-data budget, seed steps included
 model:
   kind: mlp
-  hidden: 200
+  hidden: 128
   layers: 3
+  lr: 0.001
   mlp:
     ensemble: 5
-dream:
-  horizon: 30
+    max_epochs: 50
+    patience: 5
+plan:
+  method: cem
+  horizon: 25
+  use_value: false
+  iterations: 5
+  samples: 250
+  elites: 25
+  policy_samples: 0
+  momentum: 0.1
+  discount: 1.0
 evaluate:
+  policy: planner
   episodes: 5

@@ -1,9 +1,6 @@
-description: Pendulum-v1 from state, random data then evaluation; under a minute on a laptop CPU.
-pipeline: collect-evaluate
-seed: 0
-env:
-  id: Pendulum-v1
-collect:
-  steps: 2000
+description: Pendulum-v1 learned from 600 real steps with PETS (mlp ensemble + CEM); a few minutes on a laptop CPU.
+extends: pendulum-pets
+loop:
+  env_steps: 600
 evaluate:
-  episodes: 5
+  every: 100000            # evaluate once, at the end

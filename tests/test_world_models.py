@@ -154,7 +154,7 @@ def test_tampered_checkpoint_is_refused(cli, tmp_path) -> None:
         handle.seek(100)
         handle.write(b"\x00\x01\x02")
     result = cli(
-        "dream", "pendulum-pets", "--model", str(tmp_path / "model"), "--dataset", str(tmp_path)
+        "dream", "pendulum-diagnostics", "--model", str(tmp_path / "model"), "--dataset", str(tmp_path)
     )
     assert result.exit_code == 2
     assert "digest" in result.stderr
@@ -163,10 +163,10 @@ def test_tampered_checkpoint_is_refused(cli, tmp_path) -> None:
 def test_fit_model_then_dream_through_run_uris(cli, client) -> None:
     small = [*TINY, "collect.steps=400", "model.mlp.max_epochs=3", "model.hidden=32",
              "dream.horizon=10", "dream.parallel=256"]  # fmt: skip
-    collected = json.loads(cli("collect", "pendulum-pets", *small, "--json").stdout)
+    collected = json.loads(cli("collect", "pendulum-diagnostics", *small, "--json").stdout)
     fitted = cli(
         "fit-model",
-        "pendulum-pets",
+        "pendulum-diagnostics",
         *small,
         "--dataset",
         collected["artifacts"]["dataset"],
@@ -183,7 +183,7 @@ def test_fit_model_then_dream_through_run_uris(cli, client) -> None:
     ):
         assert key in fit_run.data.metrics, key
 
-    dreamt = cli("dream", "pendulum-pets", *small, "--model", model_uri,
+    dreamt = cli("dream", "pendulum-diagnostics", *small, "--model", model_uri,
                  "--dataset", collected["artifacts"]["dataset"], "--json")  # fmt: skip
     assert dreamt.exit_code == 0, dreamt.output
     summary = json.loads(dreamt.stdout)
@@ -196,7 +196,7 @@ def test_fit_model_then_dream_through_run_uris(cli, client) -> None:
 
 
 def test_fit_model_without_a_dataset_is_exit_2(cli) -> None:
-    result = cli("fit-model", "pendulum-pets")
+    result = cli("fit-model", "pendulum-diagnostics")
     assert result.exit_code == 2
     assert "--dataset" in result.stderr
 
@@ -206,7 +206,7 @@ def test_pixel_rssm_dream_logs_a_gif(cli, client) -> None:
             "model.hidden=32", "model.batch_size=4", "model.updates=3", "model.rssm.deter=32",
             "model.rssm.cnn_depth=4", "model.rssm.seq_len=6", "dream.horizon=4", "dream.context=2",
             "dream.parallel=32", "dream.start_states=4"]  # fmt: skip
-    result = cli("run", "pendulum-pets", *args, "--json")
+    result = cli("run", "pendulum-diagnostics", *args, "--json")
     assert result.exit_code == 0, result.output
     parent = json.loads(result.stdout)["run_id"]
     experiment = client.get_run(parent).info.experiment_id
