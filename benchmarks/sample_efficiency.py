@@ -114,7 +114,8 @@ def main() -> None:
     config = resolve_config(args.preset, args.override)
     success = config.env.id.startswith("Fetch")
     metric = "eval/success_rate" if success else "eval/return_mean"
-    target = args.target if args.target is not None else config.target_return
+    preset_target = config.target_success if success else config.target_return
+    target = args.target if args.target is not None else preset_target
     if target is None:
         parser.error("the preset names no target_return: pass --target")
     seeds = [int(s) for s in args.seeds.split(",")]

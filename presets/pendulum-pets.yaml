@@ -16,13 +16,14 @@ model:
   hidden: 128
   layers: 3
   lr: 0.001
+  batch_size: 32           # small batches: a few hundred transitions still give many updates
   mlp:
     ensemble: 5
-    max_epochs: 50
-    patience: 5
+    max_epochs: 100
+    patience: 10
 plan:
   method: cem
-  horizon: 25
+  horizon: 20
   use_value: false
   iterations: 5
   samples: 250

@@ -165,6 +165,9 @@ class RunConfig(Section):
     target_return: float | None = Field(
         None, description="Evaluation return whose first reach logs real_steps_to_target."
     )
+    target_success: float | None = Field(
+        None, ge=0.0, le=1.0, description="Goal tasks: the success rate that counts as reached."
+    )
     env: EnvConfig = EnvConfig()
     collect: CollectConfig = CollectConfig()
     evaluate: EvaluateConfig = EvaluateConfig()

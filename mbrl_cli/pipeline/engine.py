@@ -181,13 +181,24 @@ class Runner:
         }
         if last.success_rate is not None:
             final["final/eval_success_rate"] = last.success_rate
-        target = self.config.target_return
-        if target is not None:
-            reached = next((e for e in self.state.evaluations if e.return_mean >= target), None)
+        reached = self._first_reach()
+        if reached is not False:
             self._root.set_tags({"mbrl.target_reached": str(reached is not None).lower()})
             if reached is not None:
-                final["real_steps_to_target"] = reached.env_steps
+                final["real_steps_to_target"] = reached
         self._root.log_metrics(final, self.state.env_steps)
+
+    def _first_reach(self) -> int | None | bool:
+        """Real steps at the first evaluation at or above the preset's target; None when
+        never reached; False when the preset names no target."""
+        cfg = self.config
+        if cfg.target_success is not None:
+            hits = [e for e in self.state.evaluations if (e.success_rate or 0.0) >= cfg.target_success]
+        elif cfg.target_return is not None:
+            hits = [e for e in self.state.evaluations if e.return_mean >= cfg.target_return]
+        else:
+            return False
+        return hits[0].env_steps if hits else None
 
     def _log_artifacts(self) -> dict[str, str]:
         uris = {}

@@ -1,0 +1,18 @@
+description: InvertedPendulum-v5 with TD-MPC - latent model, Q ensemble and policy prior; the value sees falls past the horizon.
+extends: pendulum-tdmpc
+target_return: 950
+env:
+  id: InvertedPendulum-v5
+collect:
+  seed_steps: 200
+  steps: 250
+loop:
+  env_steps: 2000
+model:
+  updates: 250
+  discount: 0.99
+plan:
+  horizon: 5
+  discount: 0.99
+evaluate:
+  every: 500
