@@ -32,8 +32,20 @@ def steps_to_target(history: list[tuple[int, float]], target: float) -> int | No
 def run_preset(preset: str, seed: int, overrides: list[str], uri: str, metric: str) -> dict:
     started = time.perf_counter()
     done = subprocess.run(
-        [sys.executable, "-m", "mbrl_cli", "run", preset, f"seed={seed}", *overrides,
-         "--json", "--tracking-uri", uri, "--experiment", f"bench-{preset}"],  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "mbrl_cli",
+            "run",
+            preset,
+            f"seed={seed}",
+            *overrides,
+            "--json",
+            "--tracking-uri",
+            uri,
+            "--experiment",
+            f"bench-{preset}",
+        ],  # fmt: skip
         capture_output=True,
         text=True,
     )
@@ -78,7 +90,9 @@ def run_sac(env_id: str, seed: int, total_steps: int, target: float, success: bo
         gym.register_envs(gymnasium_robotics)
     started = time.perf_counter()
     env = gym.make(env_id)
-    policy = "MultiInputPolicy" if isinstance(env.observation_space, gym.spaces.Dict) else "MlpPolicy"
+    policy = (
+        "MultiInputPolicy" if isinstance(env.observation_space, gym.spaces.Dict) else "MlpPolicy"
+    )
     agent = SAC(policy, env, seed=seed, verbose=0)
     eval_env = gym.make(env_id)
     history = []
@@ -106,7 +120,9 @@ def main() -> None:
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--target", type=float, default=None, help="default: the preset's")
     parser.add_argument("--override", action="append", default=[])
-    parser.add_argument("--tracking-uri", default=f"sqlite:///{Path('runs/benchmarks.db').resolve()}")
+    parser.add_argument(
+        "--tracking-uri", default=f"sqlite:///{Path('runs/benchmarks.db').resolve()}"
+    )
     parser.add_argument("--vs-sac", action="store_true")
     parser.add_argument("--sac-steps", type=int, default=50_000)
     args = parser.parse_args()
@@ -139,7 +155,11 @@ def main() -> None:
         sac = [run_sac(config.env.id, s, args.sac_steps, target, success) for s in seeds]
         sac_steps = [steps_to_target(r["history"], target) for r in sac]
         sac_median = statistics.median([s if s is not None else float("inf") for s in sac_steps])
-        result["sac"] = {"steps_to_target": sac_steps, "median_steps_to_target": sac_median, "runs": sac}
+        result["sac"] = {
+            "steps_to_target": sac_steps,
+            "median_steps_to_target": sac_median,
+            "runs": sac,
+        }
         result["sac_over_mbrl"] = sac_median / result["median_steps_to_target"]
     print(json.dumps(result, indent=2, default=str))
 

@@ -269,15 +269,19 @@ def dream(
     overrides: OverridesArg = None,
     model: ModelOpt = None,
     dataset: DatasetOpt = None,
+    actor: ActorOpt = None,
     tracking_uri: TrackingUriOpt = None,
     experiment: ExperimentOpt = None,
     run_name: RunNameOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Dream from real start states: open-loop error vs k, imagined data, throughput."""
+    """Dream from real start states: open-loop error vs k, imagined data, throughput.
+
+    With --actor and dream.policy=actor, the actor acts in the saved imagined episodes."""
     _execute(
         preset, overrides, stage="dream", tracking_uri=tracking_uri, experiment=experiment,
-        run_name=run_name, as_json=as_json, inputs={"model": model, "dataset": dataset},
+        run_name=run_name, as_json=as_json,
+        inputs={"model": model, "dataset": dataset, "actor": actor},
     )  # fmt: skip
 
 

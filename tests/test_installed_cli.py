@@ -116,3 +116,31 @@ def test_quickstart_against_a_real_mlflow_server(tmp_path: Path, mlflow_server: 
     assert "eval/return_mean" in evaluate.data.metrics
     assert [a.path for a in client.list_artifacts(parent.info.run_id)] == ["config.yaml"]
     assert not (tmp_path / "runs").exists()  # nothing written to the default store
+
+
+def test_a_non_editable_install_finds_presets_and_pipelines(tmp_path: Path) -> None:
+    root = Path(__file__).resolve().parents[1]
+    wheels, site = tmp_path / "wheels", tmp_path / "site"
+    built = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", str(root), "--no-deps", "-q", "-w", str(wheels)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert built.returncode == 0, built.stderr[-2000:]
+    wheel = next(wheels.glob("mbrl-*.whl"))
+    installed = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(site),
+         str(wheel)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert installed.returncode == 0, installed.stderr[-2000:]
+    probe = (
+        "import mbrl_cli, sys; from mbrl_cli.config import list_presets, resolve_config;"
+        "from mbrl_cli.pipeline.spec import load_pipeline;"
+        "assert mbrl_cli.__file__.startswith(sys.argv[1]), mbrl_cli.__file__;"
+        "names = [p.name for p in list_presets()]; assert 'quickstart' in names, names;"
+        "load_pipeline(resolve_config('quickstart').pipeline); print(len(names))"
+    )
+    env = dict(os.environ, PYTHONPATH=str(site))
+    done = subprocess.run([sys.executable, "-c", probe, str(site)], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -13,7 +13,9 @@ def test_quickstart_learns_pendulum_and_beats_random(cli, client) -> None:
     summary = json.loads(result.stdout)
     learned = summary["metrics"]["final/eval_return_mean"]
 
-    random = cli("evaluate", "quickstart", "evaluate.episodes=3", "evaluate.policy=random", "--json")
+    random = cli(
+        "evaluate", "quickstart", "evaluate.episodes=3", "evaluate.policy=random", "--json"
+    )
     baseline = json.loads(random.stdout)["metrics"]["eval/return_mean"]
     assert baseline < -900  # a random policy never swings the pendulum up
     assert learned > -400 and learned > baseline + 500

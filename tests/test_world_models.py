@@ -154,7 +154,12 @@ def test_tampered_checkpoint_is_refused(cli, tmp_path) -> None:
         handle.seek(100)
         handle.write(b"\x00\x01\x02")
     result = cli(
-        "dream", "pendulum-diagnostics", "--model", str(tmp_path / "model"), "--dataset", str(tmp_path)
+        "dream",
+        "pendulum-diagnostics",
+        "--model",
+        str(tmp_path / "model"),
+        "--dataset",
+        str(tmp_path),
     )
     assert result.exit_code == 2
     assert "digest" in result.stderr

@@ -3,19 +3,17 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
 
 from mbrl_cli.actor_critic.dreamer import ActorCritic
 from mbrl_cli.config.schema import ActorConfig
-from mbrl_cli.data.episodes import file_digest
+from mbrl_cli.data.digests import locate_verified, write_meta
 from mbrl_cli.errors import UserError
 from mbrl_cli.models.checkpoint import ModelCheckpoint
 
 FILE_NAME = "actor.pt"
-META_NAME = "meta.json"
 
 
 class ActorCheckpoint:
@@ -41,20 +39,12 @@ class ActorCheckpoint:
             "world_model": self.world.payload(),
         }
         torch.save(payload, path)
-        (directory / META_NAME).write_text(
-            json.dumps({"kind": self.kind, "sha256": file_digest(path)}, indent=2)
-        )
+        write_meta(path, self.kind)
         return path
 
     @classmethod
     def load(cls, path: Path, device: torch.device | str = "cpu") -> ActorCheckpoint:
-        path = Path(path)
-        file = path / FILE_NAME if path.is_dir() else path
-        if not file.is_file():
-            raise UserError(f"actor checkpoint not found: {file}")
-        meta = file.parent / META_NAME
-        if meta.is_file() and json.loads(meta.read_text()).get("sha256") != file_digest(file):
-            raise UserError(f"actor checkpoint {file}: content digest does not match")
+        file = locate_verified(path, FILE_NAME, "actor checkpoint")
         try:
             payload = torch.load(file, map_location=device, weights_only=True)
             cfg = ActorConfig.model_validate(payload["actor_config"])

@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import math
-
-import torch
 from torch import Tensor, nn
 
-from mbrl_cli.models.layers import mlp
-
-LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
+from mbrl_cli.models.layers import mlp, squashed_gaussian
 
 
 class Actor(nn.Module):
@@ -21,14 +16,7 @@ class Actor(nn.Module):
 
     def forward(self, latent: Tensor, *, sample: bool = True) -> tuple[Tensor, Tensor]:
         """Action in [-1, 1] and its log-probability."""
-        mean, log_std = self.net(latent).chunk(2, -1)
-        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
-        eps = torch.randn_like(mean) if sample else torch.zeros_like(mean)
-        pre = mean + eps * log_std.exp()
-        action = torch.tanh(pre)
-        log_prob = (-0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        log_prob = log_prob - torch.log((1 - action**2).clamp_min(1e-6)).sum(-1)
-        return action, log_prob
+        return squashed_gaussian(self.net(latent), sample)
 
 
 class Critic(nn.Module):

@@ -115,6 +115,9 @@ class DreamConfig(Section):
     start_states: int = Field(64, ge=1, description="Real start windows for the error curve.")
     parallel: int = Field(4096, ge=1, description="Parallel dreams in the throughput measure.")
     imagined_episodes: int = Field(16, ge=0, description="Imagined episodes saved as a dataset.")
+    policy: Literal["random", "actor"] = Field(
+        "random", description="Who acts in the saved imagined episodes (actor: --actor)."
+    )
     gif: bool = Field(True, description="Pixel models: real | reconstruction | dream GIF.")
 
 

@@ -8,27 +8,17 @@ per-transition arrays (`actions`, `rewards`, `terminated`, `truncated`, `success
 
 from __future__ import annotations
 
-import hashlib
-import json
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
+from mbrl_cli.data.digests import locate_verified, write_meta
 from mbrl_cli.errors import UserError
 
 FILE_NAME = "episodes.npz"
-META_NAME = "meta.json"
 PER_OBS = ("observations", "states", "goals", "achieved", "latents")
 PER_TRANSITION = ("actions", "rewards", "terminated", "truncated", "successes")
-
-
-def file_digest(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 class Episodes:
@@ -93,28 +83,14 @@ class Episodes:
         directory.mkdir(parents=True, exist_ok=True)
         path = directory / FILE_NAME
         np.savez(path, **self.flat())
-        meta = {
-            "kind": self.kind,
-            "episodes": len(self),
-            "transitions": self.num_transitions,
-            "keys": list(self.keys),
-            "sha256": file_digest(path),
-        }
-        (directory / META_NAME).write_text(json.dumps(meta, indent=2))
+        write_meta(path, self.kind, episodes=len(self), transitions=self.num_transitions,
+                   keys=list(self.keys))  # fmt: skip
         return path
 
     @classmethod
     def load(cls, path: Path) -> Episodes:
         """From a saved folder (digest checked) or a bare `.npz` file."""
-        path = Path(path)
-        npz = path / FILE_NAME if path.is_dir() else path
-        if not npz.is_file():
-            raise UserError(f"dataset not found: {npz}")
-        meta_path = npz.parent / META_NAME
-        if meta_path.is_file():
-            recorded = json.loads(meta_path.read_text()).get("sha256")
-            if recorded and recorded != file_digest(npz):
-                raise UserError(f"dataset {npz}: content digest does not match {META_NAME}")
+        npz = locate_verified(path, FILE_NAME, "dataset")
         try:
             with np.load(npz) as data:
                 arrays = {k: data[k] for k in data.files}

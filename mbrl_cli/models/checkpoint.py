@@ -4,14 +4,13 @@ them, so a checkpoint loads back into the same classes with no other input."""
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from mbrl_cli.config.schema import ModelConfig
-from mbrl_cli.data.episodes import file_digest
+from mbrl_cli.data.digests import locate_verified, write_meta
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.errors import UserError
 from mbrl_cli.models import build_model
@@ -19,7 +18,6 @@ from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.training import ModelTrainer
 
 FILE_NAME = "model.pt"
-META_NAME = "meta.json"
 
 
 class ModelCheckpoint:
@@ -51,21 +49,12 @@ class ModelCheckpoint:
         directory.mkdir(parents=True, exist_ok=True)
         path = directory / FILE_NAME
         torch.save(self.payload(), path)
-        meta = {"kind": self.kind, "model_kind": self.cfg.kind, "sha256": file_digest(path)}
-        (directory / META_NAME).write_text(json.dumps(meta, indent=2))
+        write_meta(path, self.kind, model_kind=self.cfg.kind)
         return path
 
     @classmethod
     def load(cls, path: Path, device: torch.device | str = "cpu") -> ModelCheckpoint:
-        path = Path(path)
-        file = path / FILE_NAME if path.is_dir() else path
-        if not file.is_file():
-            raise UserError(f"model checkpoint not found: {file}")
-        meta_path = file.parent / META_NAME
-        if meta_path.is_file():
-            recorded = json.loads(meta_path.read_text()).get("sha256")
-            if recorded and recorded != file_digest(file):
-                raise UserError(f"model checkpoint {file}: content digest does not match")
+        file = locate_verified(path, FILE_NAME, "model checkpoint")
         try:
             payload = torch.load(file, map_location=device, weights_only=True)
         except Exception as exc:

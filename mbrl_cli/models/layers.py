@@ -137,3 +137,17 @@ class ConvDecoder(nn.Module):
 
 def frames_to_unit(frames: Tensor) -> Tensor:
     return frames.float() / 255.0
+
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
+
+
+def squashed_gaussian(params: Tensor, sample: bool) -> tuple[Tensor, Tensor]:
+    """A tanh-squashed Gaussian from [mean, raw log-std] -> (action in [-1, 1], log-prob).
+    Sampling is reparameterized, so gradients reach the network that made `params`."""
+    mean, log_std = params.chunk(2, dim=-1)
+    log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
+    eps = torch.randn_like(mean) if sample else torch.zeros_like(mean)
+    action = torch.tanh(mean + eps * log_std.exp())
+    log_prob = (-0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+    return action, log_prob - torch.log((1 - action**2).clamp_min(1e-6)).sum(-1)

@@ -11,7 +11,6 @@ TD-MPC2's Mish: the same shape at a sixth of the CPU cost, which planning pays o
 from __future__ import annotations
 
 import copy
-import math
 
 import torch
 import torch.nn.functional as F
@@ -20,9 +19,7 @@ from torch import Tensor, nn
 from mbrl_cli.config.schema import ModelConfig
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.models.interface import WorldModel
-from mbrl_cli.models.layers import ConvEncoder, EnsembleMLP, SimNorm, mlp
-
-LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
+from mbrl_cli.models.layers import ConvEncoder, EnsembleMLP, SimNorm, mlp, squashed_gaussian
 
 
 class TDMPCModel(WorldModel):
@@ -63,14 +60,7 @@ class TDMPCModel(WorldModel):
         return net(x.expand(self.cfg.tdmpc.num_q, *x.shape))[..., 0]  # [num_q, B]
 
     def _pi(self, z: Tensor, sample: bool) -> tuple[Tensor, Tensor]:
-        mean, log_std = self.pi(z).chunk(2, dim=-1)
-        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
-        eps = torch.randn_like(mean) if sample else torch.zeros_like(mean)
-        pre = mean + eps * log_std.exp()
-        action = torch.tanh(pre)
-        log_prob = (-0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        log_prob = log_prob - torch.log((1 - action**2).clamp_min(1e-6)).sum(-1)
-        return action, log_prob
+        return squashed_gaussian(self.pi(z), sample)
 
     # -- the world-model interface --------------------------------------------------
     def initial_latent(self, obs: Tensor) -> Tensor:

@@ -193,7 +193,9 @@ class Runner:
         never reached; False when the preset names no target."""
         cfg = self.config
         if cfg.target_success is not None:
-            hits = [e for e in self.state.evaluations if (e.success_rate or 0.0) >= cfg.target_success]
+            hits = [
+                e for e in self.state.evaluations if (e.success_rate or 0.0) >= cfg.target_success
+            ]
         elif cfg.target_return is not None:
             hits = [e for e in self.state.evaluations if e.return_mean >= cfg.target_return]
         else:
@@ -212,9 +214,14 @@ class Runner:
             uris[name] = run.log_artifact_dir(folder, name)
         return uris
 
+    def _runs(self) -> list[RunLog]:
+        """The pipeline's run first, then each stage's (one run when a stage runs alone)."""
+        assert self._root is not None
+        return [self._root, *[r for r in self._stage_runs.values() if r is not self._root]]
+
     def _guarded(self, body: Any) -> RunResult:
         assert self._root is not None
-        runs = lambda: [self._root, *[r for r in self._stage_runs.values() if r is not self._root]]  # noqa: E731
+        runs = self._runs
         try:
             body()
             artifacts = self._log_artifacts()
@@ -248,8 +255,7 @@ class Runner:
 
     def _print_summary(self) -> None:
         rows = []
-        for run in [self._root, *[r for r in self._stage_runs.values() if r is not self._root]]:
-            assert run is not None
+        for run in self._runs():
             if run is self._root and self._stage_runs.get(run.name) is not run:
                 wanted = ("final/eval_return_mean", "final/real_steps", "real_steps_to_target")
             else:

@@ -8,6 +8,8 @@ dataset, and the throughput of many parallel dreams (imagined per real transitio
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -64,20 +66,33 @@ def _dream_gif(
     return [np.concatenate([real[i], recon[i], dream[i]], axis=1) for i in range(steps)]
 
 
-def imagine_dataset(
-    model: WorldModel, start_obs: Tensor, horizon: int, rng: np.random.Generator
-) -> Episodes:
-    """Imagined episodes from real start observations under uniform random actions."""
+ActionFn = Callable[[Tensor, int], Tensor]
+
+
+def random_actions(rng: np.random.Generator, action_dim: int) -> ActionFn:
+    def act(latent: Tensor, t: int) -> Tensor:
+        values = rng.uniform(-1, 1, size=(latent.shape[0], action_dim))
+        return torch.as_tensor(values, dtype=torch.float32, device=latent.device)
+
+    return act
+
+
+def actor_actions(actor: Any) -> ActionFn:
+    return lambda latent, t: actor.agent.actor(latent, sample=True)[0]
+
+
+def imagine_dataset(model: WorldModel, start_obs: Tensor, horizon: int, act: ActionFn) -> Episodes:
+    """Imagined episodes from real start observations, with actions from `act`."""
     latent = model.initial_latent(start_obs)
     count = start_obs.shape[0]
-    actions = torch.as_tensor(
-        rng.uniform(-1, 1, size=(horizon, count, model.action_dim)), dtype=torch.float32
-    ).to(latent.device)
-    latents, rewards = [latent], []
+    latents, rewards, taken = [latent], [], []
     for t in range(horizon):
-        latent, reward = model.imagine_step(latent, actions[t])
+        action = act(latent, t)
+        latent, reward = model.imagine_step(latent, action)
         latents.append(latent)
         rewards.append(reward)
+        taken.append(action)
+    actions = torch.stack(taken)
     stacked = torch.stack(latents, 1)
     observations = model.decode(stacked) if model.has_decoder else stacked
     if observations.dim() == 5:
@@ -118,7 +133,7 @@ def dream_throughput(
 
 @register_stage(
     "dream",
-    inputs=("model", "dataset"),
+    inputs=("model", "dataset", "actor"),
     required_inputs=("model", "dataset"),
     summary_metrics=("dream/transitions_per_s", "dream/imagined_per_real"),
 )
@@ -154,7 +169,11 @@ def dream(ctx: StageContext) -> None:
         starts = SequenceSampler(dataset, 1, ctx.device)
         if cfg.imagined_episodes:
             first = starts.sample(cfg.imagined_episodes, ctx.state.rng)["obs"][:, 0]
-            ctx.produce("imagined", imagine_dataset(model, first, horizon, ctx.state.rng))
+            if cfg.policy == "actor":
+                act = actor_actions(ctx.state.artifacts["actor"])
+            else:
+                act = random_actions(ctx.state.rng, model.action_dim)
+            ctx.produce("imagined", imagine_dataset(model, first, horizon, act))
         parallel = starts.sample(cfg.parallel, ctx.state.rng)["obs"][:, 0]
         rate = dream_throughput(model, parallel, horizon, ctx.state.rng)
     ctx.log.metrics(

@@ -25,6 +25,8 @@ def check_acting(config: RunConfig, stages: Iterable[str], inputs: Iterable[str]
         wanted.append(("collect.policy", config.collect.policy))
     if "evaluate" in stages:
         wanted.append(("evaluate.policy", config.evaluate.policy))
+    if "dream" in stages and config.dream.policy == "actor":
+        wanted.append(("dream.policy", "actor"))
     for address, name in wanted:
         need = NEEDS.get(name)
         if need is not None and need not in available:
