@@ -10,7 +10,10 @@ os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 import pytest  # noqa: E402
 from typer.testing import CliRunner  # noqa: E402
 
-TINY = ["collect.steps=200", "evaluate.episodes=1"]
+# quickstart's own pipeline (seed data, fit, plan-evaluate) at a tiny size
+TINY = ["collect.seed_steps=200", "loop.env_steps=200", "evaluate.episodes=1", "plan.samples=64",
+        "plan.elites=8", "plan.iterations=2", "model.mlp.max_epochs=3"]  # fmt: skip
+RANDOM = ["collect.policy=random", "evaluate.policy=random"]
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

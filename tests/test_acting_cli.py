@@ -20,7 +20,8 @@ def reacher_model(tracking_uri):
     runner = CliRunner()
     store = ["--tracking-uri", tracking_uri, "--json"]
     data = json.loads(runner.invoke(app, ["collect", "quickstart", "env.id=Reacher-v5",
-                                          "collect.steps=300", *store]).stdout)  # fmt: skip
+                                          "collect.policy=random", "collect.steps=300",
+                                          *store]).stdout)  # fmt: skip
     fitted = runner.invoke(app, ["fit-model", "quickstart", "env.id=Reacher-v5", *TINY_MODEL,
                                  "--dataset", data["artifacts"]["dataset"], *store])  # fmt: skip
     return data["artifacts"]["dataset"], json.loads(fitted.stdout)["artifacts"]["model"]

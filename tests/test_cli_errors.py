@@ -17,8 +17,30 @@ from tests.conftest import running_runs
         (["run", "quickstart", "env.id=NoSuchEnv-v0"], "env.id"),
         (["run", "no-such-preset"], "unknown preset 'no-such-preset'"),
         (["run", "quickstart", "pipeline=nope"], "pipeline"),
-        (["collect", "quickstart", "--dataset", "runs:/0123456789abcdef/dataset"], "runs:/0123"),
-        (["collect", "quickstart", "--dataset", "/no/such/episodes.npz"], "/no/such/episodes.npz"),
+        (
+            [
+                "collect",
+                "quickstart",
+                "collect.policy=random",
+                "--dataset",
+                "runs:/0123456789abcdef/dataset",
+            ],
+            "runs:/0123",
+        ),
+        (
+            [
+                "collect",
+                "quickstart",
+                "collect.policy=random",
+                "--dataset",
+                "/no/such/episodes.npz",
+            ],
+            "/no/such/episodes.npz",
+        ),
+        (["collect", "quickstart"], "collect.policy=planner needs a model"),
+        (["run", "pendulum-pets", "plan.use_value=true"], "plan.use_value"),
+        (["run", "quickstart", "plan.elites=999"], "plan.elites"),
+        (["run", "quickstart", "device=tpu"], "device"),
         (["config", "show", "quickstart", "env.obs=depth"], "env.obs"),
     ],
 )
@@ -43,7 +65,7 @@ def test_invalid_yaml_preset_file_exits_2(cli, client, tmp_path) -> None:
 def test_truncated_dataset_file_exits_2(cli, tmp_path) -> None:
     path = tmp_path / "episodes.npz"
     path.write_bytes(b"PK\x03\x04 not really a zip")
-    result = cli("collect", "quickstart", "--dataset", str(path))
+    result = cli("collect", "quickstart", "collect.policy=random", "--dataset", str(path))
     assert result.exit_code == 2
     assert "episodes.npz" in result.stderr
 

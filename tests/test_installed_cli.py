@@ -41,7 +41,7 @@ def test_installed_command_uses_the_default_store_under_runs(tmp_path: Path) -> 
 
 
 def test_installed_command_prints_the_run_id_alone(tmp_path: Path) -> None:
-    done = _mbrl("collect", "quickstart", "collect.steps=50", cwd=tmp_path)
+    done = _mbrl("collect", "quickstart", "collect.policy=random", "collect.steps=50", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert len(done.stdout.strip()) == 32 and "\n" not in done.stdout.strip()
 
@@ -111,7 +111,7 @@ def test_quickstart_against_a_real_mlflow_server(tmp_path: Path, mlflow_server: 
         [parent.info.experiment_id],
         filter_string=f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
     )
-    assert len(children) == 2
+    assert len(children) == 3
     evaluate = next(c for c in children if c.data.tags["mbrl.stage"] == "evaluate")
     assert "eval/return_mean" in evaluate.data.metrics
     assert [a.path for a in client.list_artifacts(parent.info.run_id)] == ["config.yaml"]

@@ -11,7 +11,7 @@ import pytest
 
 from mbrl_cli.data import Episodes
 from mbrl_cli.stages import STAGES
-from tests.conftest import TINY, running_runs
+from tests.conftest import RANDOM, TINY, running_runs
 
 
 def _children(client, run) -> list:
@@ -28,11 +28,16 @@ def test_quickstart_parent_nested_params_metrics_tags(cli, client, tracking_uri)
     parent = client.get_run(summary["run_id"])
     assert parent.info.status == "FINISHED"
     children = _children(client, parent)
-    assert sorted(c.data.tags["mbrl.stage"] for c in children) == ["collect", "evaluate"]
+    assert sorted(c.data.tags["mbrl.stage"] for c in children) == [
+        "collect",
+        "evaluate",
+        "fit-model",
+    ]
     assert all(c.info.status == "FINISHED" for c in children)
 
     assert parent.data.params["env.id"] == "Pendulum-v1"
-    assert parent.data.params["collect.steps"] == "200"
+    assert parent.data.params["collect.seed_steps"] == "200"
+    assert parent.data.params["plan.method"] == "cem"
     tags = parent.data.tags
     for key in ("mbrl.config_hash", "mbrl.preset", "mbrl.version.torch", "mbrl.version.mujoco",
                 "mbrl.version.mlflow", "mbrl.version.gymnasium", "mbrl.version"):  # fmt: skip
@@ -57,10 +62,10 @@ def test_quickstart_parent_nested_params_metrics_tags(cli, client, tracking_uri)
 
 
 def test_collect_stage_chains_through_a_dataset_uri(cli, client, tracking_uri) -> None:
-    first = json.loads(cli("collect", "quickstart", "collect.steps=150", "--json").stdout)
+    first = json.loads(cli("collect", "quickstart", *RANDOM, "collect.steps=150", "--json").stdout)
     uri = first["artifacts"]["dataset"]
     assert uri == f"runs:/{first['run_id']}/dataset"
-    second = cli("collect", "quickstart", "collect.steps=100", "--dataset", uri, "--json")
+    second = cli("collect", "quickstart", *RANDOM, "collect.steps=100", "--dataset", uri, "--json")
     assert second.exit_code == 0, second.output
     grown = json.loads(second.stdout)
     run = client.get_run(grown["run_id"])
@@ -73,7 +78,7 @@ def test_collect_stage_chains_through_a_dataset_uri(cli, client, tracking_uri) -
 
 def test_evaluate_on_its_own_logs_a_gif_and_success_rate(cli, client) -> None:
     result = cli(
-        "evaluate", "quickstart", "env.id=FetchReach-v4", "evaluate.episodes=2",
+        "evaluate", "quickstart", *RANDOM, "env.id=FetchReach-v4", "evaluate.episodes=2",
         "evaluate.video=true", "--json",
     )  # fmt: skip
     assert result.exit_code == 0, result.output
@@ -86,7 +91,7 @@ def test_evaluate_on_its_own_logs_a_gif_and_success_rate(cli, client) -> None:
 
 def test_pixel_collect_keeps_uint8_frames_and_states(cli, tracking_uri) -> None:
     result = cli(
-        "collect", "quickstart", "env.id=InvertedPendulum-v5", "env.obs=pixels",
+        "collect", "quickstart", *RANDOM, "env.id=InvertedPendulum-v5", "env.obs=pixels",
         "collect.steps=30", "--json",
     )  # fmt: skip
     assert result.exit_code == 0, result.output

@@ -178,6 +178,14 @@ def describe_env(cfg: EnvConfig) -> EnvSpec:
         return env.describe()
 
 
+EFFECTOR_TASKS = ("Reacher", "Fetch")
+
+
+def has_effector_positions(env_id: str) -> bool:
+    """Whether `effector_positions` knows where this task's effector and goal are."""
+    return env_id.startswith(EFFECTOR_TASKS)
+
+
 def effector_positions(env_id: str, states: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Where the robot's effector is and where its goal is, from low-dimensional states
     [T, S] -> (positions [T, 2], goal [2]) in the task's x-y plane; None for other tasks."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from mbrl_cli.envs import effector_positions
+from mbrl_cli.envs import effector_positions, has_effector_positions
 from mbrl_cli.pipeline.context import StageContext
 from mbrl_cli.plots import plan_paths_plot
 from mbrl_cli.stages.policies import build_policy
@@ -68,7 +68,7 @@ def plan(ctx: StageContext) -> None:
     env = ctx.env("eval")
     returns, imagined, real, successes = [], [], [], []
     for episode_index in range(cfg.episodes):
-        policy.record = episode_index == 0 and ctx.spec.is_goal_task
+        policy.record = episode_index == 0 and has_effector_positions(ctx.spec.env_id)
         result = run_episode(
             env, policy, seed=ctx.config.evaluate.seed + episode_index, explore=False
         )

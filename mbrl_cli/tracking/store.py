@@ -18,6 +18,7 @@ from mbrl_cli.errors import UserError
 
 DEFAULT_STORE_DIR = Path("runs")
 MAX_METRICS_PER_BATCH = 1000
+FLUSH_EVERY_S = 15.0  # so that the MLflow UI shows a long run's progress as it goes
 MAX_PARAMS_PER_BATCH = 100
 MAX_PARAM_CHARS = 6000
 FINISHED, FAILED, KILLED = "FINISHED", "FAILED", "KILLED"
@@ -42,6 +43,7 @@ class RunLog:
         self.last_metrics: dict[str, float] = {}
         self.artifacts: dict[str, str] = {}
         self._pending: list[Any] = []
+        self._flushed_at = time.monotonic()
         self.status: str | None = None
 
     # -- values -------------------------------------------------------------------
@@ -67,10 +69,12 @@ class RunLog:
         for key, value in metrics.items():
             self._pending.append(Metric(key, float(value), now, int(step)))
             self.last_metrics[key] = float(value)
-        if len(self._pending) >= MAX_METRICS_PER_BATCH:
+        stale = time.monotonic() - self._flushed_at > FLUSH_EVERY_S
+        if stale or len(self._pending) >= MAX_METRICS_PER_BATCH:
             self.flush()
 
     def flush(self) -> None:
+        self._flushed_at = time.monotonic()
         while self._pending:
             batch = self._pending[:MAX_METRICS_PER_BATCH]
             self.store.client.log_batch(self.run_id, metrics=batch)
