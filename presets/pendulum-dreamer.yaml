@@ -14,9 +14,11 @@ model:
   kind: mlp
   hidden: 128
   layers: 3
+  batch_size: 32
   mlp:
     ensemble: 5
-    max_epochs: 50
+    max_epochs: 100
+    patience: 10
 actor:
   horizon: 15
   use_value: true
