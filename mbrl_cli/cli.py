@@ -6,6 +6,7 @@ Exit status: 0 done, 1 a run crashed (marked FAILED), 2 bad input (nothing left 
 
 from __future__ import annotations
 
+import inspect
 import json
 import sys
 from pathlib import Path
@@ -160,129 +161,86 @@ def run(
     )  # fmt: skip
 
 
-@app.command()
-def collect(
-    preset: PresetArg,
-    overrides: OverridesArg = None,
-    dataset: DatasetOpt = None,
-    model: ModelOpt = None,
-    actor: ActorOpt = None,
-    tracking_uri: TrackingUriOpt = None,
-    experiment: ExperimentOpt = None,
-    run_name: RunNameOpt = None,
-    as_json: JsonOpt = False,
-) -> None:
-    """Gather real episodes (collect.steps) with collect.policy into artifact `dataset`.
-
-    --dataset appends to earlier episodes; --model (planner) or --actor act."""
-    _execute(
-        preset, overrides, stage="collect", tracking_uri=tracking_uri, experiment=experiment,
-        run_name=run_name, as_json=as_json,
-        inputs={"dataset": dataset, "model": model, "actor": actor},
-    )  # fmt: skip
-
-
-@app.command()
-def evaluate(
-    preset: PresetArg,
-    overrides: OverridesArg = None,
-    actor: ActorOpt = None,
-    model: ModelOpt = None,
-    tracking_uri: TrackingUriOpt = None,
-    experiment: ExperimentOpt = None,
-    run_name: RunNameOpt = None,
-    as_json: JsonOpt = False,
-) -> None:
-    """Real returns of a policy over evaluate.episodes fixed seeds.
-
-    --actor evaluates that actor; --model plans with that model; else evaluate.policy."""
-    if actor and model is None:
-        overrides = [*(overrides or []), "evaluate.policy=actor"]
-    elif model and actor is None:
-        overrides = [*(overrides or []), "evaluate.policy=planner"]
-    _execute(
-        preset, overrides, stage="evaluate", tracking_uri=tracking_uri, experiment=experiment,
-        run_name=run_name, as_json=as_json, inputs={"actor": actor, "model": model},
-    )  # fmt: skip
+INPUT_OPTIONS = {"dataset": DatasetOpt, "model": ModelOpt, "actor": ActorOpt}
+STAGE_COMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
+    "collect": (
+        ("dataset", "model", "actor"),
+        "Gather real episodes (collect.steps) with collect.policy into artifact `dataset`.\n\n"
+        "--dataset appends to earlier episodes; --model (planner) or --actor act.",
+    ),
+    "fit-model": (
+        ("dataset", "model"),
+        "Fit a world model (model.kind) on --dataset into artifact `model`; --model continues.",
+    ),
+    "dream": (
+        ("model", "dataset", "actor"),
+        "Dream from real start states: open-loop error vs k, imagined data, throughput.\n\n"
+        "With --actor and dream.policy=actor, the actor acts in the saved imagined episodes.",
+    ),
+    "train-actor": (
+        ("model", "dataset", "actor"),
+        "Train an actor-critic in imagination (actor.*) into artifact `actor`.",
+    ),
+    "plan": (
+        ("model", "actor"),
+        "Act in the real env by planning (plan.*) in --model's latent space; --actor adds its "
+        "critic as the value and its policy as the prior.",
+    ),
+    "evaluate": (
+        ("actor", "model"),
+        "Real returns of a policy over evaluate.episodes fixed seeds.\n\n"
+        "--actor evaluates that actor; --model plans with that model; else evaluate.policy.",
+    ),
+}
 
 
-@app.command("train-actor")
-def train_actor(
-    preset: PresetArg,
-    overrides: OverridesArg = None,
-    model: ModelOpt = None,
-    dataset: DatasetOpt = None,
-    actor: ActorOpt = None,
-    tracking_uri: TrackingUriOpt = None,
-    experiment: ExperimentOpt = None,
-    run_name: RunNameOpt = None,
-    as_json: JsonOpt = False,
-) -> None:
-    """Train an actor-critic in imagination (actor.*) into artifact `actor`."""
-    _execute(
-        preset, overrides, stage="train-actor", tracking_uri=tracking_uri, experiment=experiment,
-        run_name=run_name, as_json=as_json,
-        inputs={"model": model, "dataset": dataset, "actor": actor},
-    )  # fmt: skip
+def _implied_overrides(stage: str, given: dict[str, str | None]) -> list[str]:
+    """`mbrl evaluate --actor URI` means: evaluate that actor."""
+    if stage != "evaluate":
+        return []
+    if given.get("actor") and not given.get("model"):
+        return ["evaluate.policy=actor"]
+    if given.get("model") and not given.get("actor"):
+        return ["evaluate.policy=planner"]
+    return []
 
 
-@app.command()
-def plan(
-    preset: PresetArg,
-    overrides: OverridesArg = None,
-    model: ModelOpt = None,
-    actor: ActorOpt = None,
-    tracking_uri: TrackingUriOpt = None,
-    experiment: ExperimentOpt = None,
-    run_name: RunNameOpt = None,
-    as_json: JsonOpt = False,
-) -> None:
-    """Act in the real env by planning (plan.*) in --model's latent space; --actor adds
-    its critic as the value and its policy as the prior."""
-    _execute(
-        preset, overrides, stage="plan", tracking_uri=tracking_uri, experiment=experiment,
-        run_name=run_name, as_json=as_json, inputs={"model": model, "actor": actor},
-    )  # fmt: skip
+def _register_stage_command(stage: str, inputs: tuple[str, ...], doc: str) -> None:
+    """One command per stage, with the shared options and the stage's input options; the
+    signature is built here so the option block is written once."""
+
+    def command(preset: str, overrides: list[str] | None = None, **options: Any) -> None:
+        given = {name: options.pop(name) for name in inputs}
+        words = [*(overrides or []), *_implied_overrides(stage, given)]
+        _execute(preset, words, stage=stage, inputs=given, **options)
+
+    kind = inspect.Parameter.KEYWORD_ONLY
+    shared = [
+        inspect.Parameter("preset", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=PresetArg),
+        inspect.Parameter(
+            "overrides",
+            inspect.Parameter.POSITIONAL_OR_KEYWORD,
+            default=None,
+            annotation=OverridesArg,
+        ),  # fmt: skip
+    ]
+    options = [
+        inspect.Parameter(n, kind, default=None, annotation=INPUT_OPTIONS[n]) for n in inputs
+    ]
+    common = [
+        inspect.Parameter("tracking_uri", kind, default=None, annotation=TrackingUriOpt),
+        inspect.Parameter("experiment", kind, default=None, annotation=ExperimentOpt),
+        inspect.Parameter("run_name", kind, default=None, annotation=RunNameOpt),
+        inspect.Parameter("as_json", kind, default=False, annotation=JsonOpt),
+    ]
+    command.__signature__ = inspect.Signature([*shared, *options, *common])  # type: ignore[attr-defined]
+    command.__doc__ = doc
+    command.__name__ = stage.replace("-", "_")
+    app.command(stage)(command)
 
 
-@app.command("fit-model")
-def fit_model(
-    preset: PresetArg,
-    overrides: OverridesArg = None,
-    dataset: DatasetOpt = None,
-    model: ModelOpt = None,
-    tracking_uri: TrackingUriOpt = None,
-    experiment: ExperimentOpt = None,
-    run_name: RunNameOpt = None,
-    as_json: JsonOpt = False,
-) -> None:
-    """Fit a world model (model.kind) on --dataset into artifact `model`; --model continues."""
-    _execute(
-        preset, overrides, stage="fit-model", tracking_uri=tracking_uri, experiment=experiment,
-        run_name=run_name, as_json=as_json, inputs={"dataset": dataset, "model": model},
-    )  # fmt: skip
-
-
-@app.command()
-def dream(
-    preset: PresetArg,
-    overrides: OverridesArg = None,
-    model: ModelOpt = None,
-    dataset: DatasetOpt = None,
-    actor: ActorOpt = None,
-    tracking_uri: TrackingUriOpt = None,
-    experiment: ExperimentOpt = None,
-    run_name: RunNameOpt = None,
-    as_json: JsonOpt = False,
-) -> None:
-    """Dream from real start states: open-loop error vs k, imagined data, throughput.
-
-    With --actor and dream.policy=actor, the actor acts in the saved imagined episodes."""
-    _execute(
-        preset, overrides, stage="dream", tracking_uri=tracking_uri, experiment=experiment,
-        run_name=run_name, as_json=as_json,
-        inputs={"model": model, "dataset": dataset, "actor": actor},
-    )  # fmt: skip
+for _stage, (_inputs, _doc) in STAGE_COMMANDS.items():
+    _register_stage_command(_stage, _inputs, _doc)
 
 
 @app.command()
