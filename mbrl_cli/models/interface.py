@@ -22,6 +22,7 @@ class WorldModel(nn.Module, ABC):
     has_value: bool = False
     has_policy_prior: bool = False
     has_decoder: bool = False
+    has_continue: bool = False  # whether continue_prob is learned (else always 1)
 
     # -- perception -----------------------------------------------------------------
     @abstractmethod

@@ -30,6 +30,7 @@ def symexp(x: Tensor) -> Tensor:
 class RSSM(WorldModel):
     kind = "rssm"
     has_decoder = True
+    has_continue = True
 
     def __init__(self, cfg: ModelConfig, spec: EnvSpec) -> None:
         super().__init__()

@@ -59,10 +59,12 @@ class TrajectoryScorer:
         rewards = torch.zeros(count, device=latent.device)
         alive = torch.ones(count, device=latent.device)
         path = [z] if keep_latents else None
+        ends = self.model.has_continue  # skip the all-ones product for models without the head
         for t in range(horizon):
             z, reward = self.model.imagine_step(z, actions[t])
-            rewards = rewards + (self.discount**t) * alive * reward
-            alive = alive * self.model.continue_prob(z)
+            rewards = rewards + (self.discount**t) * (alive * reward if ends else reward)
+            if ends:
+                alive = alive * self.model.continue_prob(z)
             if path is not None:
                 path.append(z)
         total = rewards
