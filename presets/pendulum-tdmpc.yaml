@@ -27,9 +27,9 @@ plan:
   method: mppi
   horizon: 5
   use_value: true
-  iterations: 6            # TD-MPC2's defaults; ~75 ms per action on 2 CPU cores
-  samples: 512
-  elites: 64
+  iterations: 4            # TD-MPC2 uses 6 x 512; this CPU preset plans at ~33 ms per action
+  samples: 256
+  elites: 32
   policy_samples: 24
   temperature: 0.5
   discount: 0.98

@@ -151,3 +151,12 @@ def squashed_gaussian(params: Tensor, sample: bool) -> tuple[Tensor, Tensor]:
     action = torch.tanh(mean + eps * log_std.exp())
     log_prob = (-0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
     return action, log_prob - torch.log((1 - action**2).clamp_min(1e-6)).sum(-1)
+
+
+def symlog(x: Tensor) -> Tensor:
+    """sign(x) log(1 + |x|): regression targets of any scale land in a narrow range."""
+    return torch.sign(x) * torch.log1p(x.abs())
+
+
+def symexp(x: Tensor) -> Tensor:
+    return torch.sign(x) * torch.expm1(x.abs())

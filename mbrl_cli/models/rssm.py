@@ -16,15 +16,7 @@ from torch import Tensor, nn
 from mbrl_cli.config.schema import ModelConfig
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.models.interface import WorldModel
-from mbrl_cli.models.layers import ConvDecoder, ConvEncoder, frames_to_unit, mlp
-
-
-def symlog(x: Tensor) -> Tensor:
-    return torch.sign(x) * torch.log1p(x.abs())
-
-
-def symexp(x: Tensor) -> Tensor:
-    return torch.sign(x) * torch.expm1(x.abs())
+from mbrl_cli.models.layers import ConvDecoder, ConvEncoder, frames_to_unit, mlp, symexp, symlog
 
 
 class RSSM(WorldModel):

@@ -4,7 +4,9 @@ encoder (MLP for state, CNN for pixels) -> SimNorm latent z; dynamics d(z, a) ->
 reward R(z, a); an ensemble of Q(z, a) with slow targets (two sampled for the min);
 a tanh-Gaussian policy prior pi(z). Losses over H steps, weighted rho^t: latent
 consistency with the encoder of the real next observation, reward regression, TD
-targets for Q, and a policy that maximizes Q with an entropy bonus. (SiLU stands in for
+targets for Q, and a policy that maximizes Q with an entropy bonus. Reward and Q heads
+regress in symlog space (as TD-MPC2's two-hot heads do, without the bins), so returns of
+hundreds are learned as fast as rewards of one. (SiLU stands in for
 TD-MPC2's Mish: the same shape at a sixth of the CPU cost, which planning pays often.)
 """
 
@@ -19,7 +21,15 @@ from torch import Tensor, nn
 from mbrl_cli.config.schema import ModelConfig
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.models.interface import WorldModel
-from mbrl_cli.models.layers import ConvEncoder, EnsembleMLP, SimNorm, mlp, squashed_gaussian
+from mbrl_cli.models.layers import (
+    ConvEncoder,
+    EnsembleMLP,
+    SimNorm,
+    mlp,
+    squashed_gaussian,
+    symexp,
+    symlog,
+)
 
 
 class TDMPCModel(WorldModel):
@@ -54,10 +64,14 @@ class TDMPCModel(WorldModel):
         self.register_buffer("q_scale", torch.ones(()))
 
     # -- pieces ---------------------------------------------------------------------
-    def _q_all(self, z: Tensor, a: Tensor, net: nn.Module | None = None) -> Tensor:
+    def _q_raw(self, z: Tensor, a: Tensor, net: nn.Module | None = None) -> Tensor:
+        """Q heads in symlog space, [num_q, B]: returns of any scale regress alike."""
         x = torch.cat([z, a], dim=-1)
         net = net or self.q
-        return net(x.expand(self.cfg.tdmpc.num_q, *x.shape))[..., 0]  # [num_q, B]
+        return net(x.expand(self.cfg.tdmpc.num_q, *x.shape))[..., 0]
+
+    def _q_all(self, z: Tensor, a: Tensor, net: nn.Module | None = None) -> Tensor:
+        return symexp(self._q_raw(z, a, net))
 
     def _pi(self, z: Tensor, sample: bool) -> tuple[Tensor, Tensor]:
         return squashed_gaussian(self.pi(z), sample)
@@ -68,7 +82,7 @@ class TDMPCModel(WorldModel):
 
     def imagine_step(self, latent: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
         x = torch.cat([latent, action], dim=-1)
-        return self.dynamics(x), self.reward_head(x)[:, 0]
+        return self.dynamics(x), symexp(self.reward_head(x)[:, 0])
 
     def value(self, latent: Tensor) -> Tensor:
         action, _ = self._pi(latent, sample=False)
@@ -96,11 +110,13 @@ class TDMPCModel(WorldModel):
         zs, consistency, reward_loss, value_loss = [z], 0.0, 0.0, 0.0
         for t in range(horizon):
             weight = tc.rho**t
-            q_t = self._q_all(z, actions[:, t])
-            value_loss = value_loss + weight * ((q_t - td_target[:, t]) ** 2).mean()
-            z, r_hat = self.imagine_step(z, actions[:, t])
+            q_t = self._q_raw(z, actions[:, t])
+            value_loss = value_loss + weight * ((q_t - symlog(td_target[:, t])) ** 2).mean()
+            x = torch.cat([z, actions[:, t]], dim=-1)
+            r_raw = self.reward_head(x)[:, 0]
+            z = self.dynamics(x)
             consistency = consistency + weight * ((z - targets_z[:, t]) ** 2).mean()
-            reward_loss = reward_loss + weight * ((r_hat - rewards[:, t]) ** 2).mean()
+            reward_loss = reward_loss + weight * ((r_raw - symlog(rewards[:, t])) ** 2).mean()
             zs.append(z)
         # Policy prior: maximize Q (scaled by its running range) plus entropy, on detached
         # latents, through detached Q weights so only pi learns from this term.
