@@ -87,12 +87,12 @@ class PlanningPolicy:
         self._imagined: list[float] = []
 
     def reset(self) -> None:
+        self.tracker.model.eval()  # once per episode, not on every step
         self.tracker.reset()
         self.planner.reset()
 
     def act(self, obs: np.ndarray, info: dict[str, Any], *, explore: bool) -> np.ndarray:
         started = time.perf_counter()
-        self.tracker.model.eval()
         latent = self.tracker.see(obs)
         plan = self.planner.plan(latent, record=self.record)
         action = self.noise(plan.actions[0].cpu().numpy(), explore)
@@ -129,11 +129,11 @@ class ActorPolicy:
         self.tracker = LatentTracker(checkpoint.world.model)
 
     def reset(self) -> None:
+        self.tracker.model.eval()
         self.tracker.reset()
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, info: dict[str, Any], *, explore: bool) -> np.ndarray:
-        self.tracker.model.eval()
         latent = self.tracker.see(obs)[None]
         action, _ = self.checkpoint.agent.actor(latent, sample=explore)
         action_np = action[0].cpu().numpy().astype(np.float32)
