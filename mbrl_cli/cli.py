@@ -83,6 +83,60 @@ def _fail(message: str, code: int) -> None:
     raise typer.Exit(code)
 
 
+ReuseOpt = Annotated[
+    bool | None,
+    typer.Option(
+        "--reuse/--force",
+        help="--reuse: a stage outside the loop whose cache key (config, inputs, RNG, code) "
+        "matches a FINISHED run takes that run's artifacts; --force always runs it.",
+    ),
+]
+
+
+def _guard_errors(body: Any) -> Any:
+    """Exit 2 for bad input, 1 for a crashed run, 130 for Ctrl-C."""
+    from mbrl_cli.pipeline.engine import RunFailed
+
+    try:
+        return body()
+    except UserError as exc:
+        _fail(str(exc), 2)
+    except RunFailed as exc:
+        _fail(str(exc), 1)
+    except KeyboardInterrupt:
+        _fail("interrupted: runs marked KILLED", 130)
+
+
+def _with_store(tracking_uri: str | None, body: Any) -> Any:
+    from mbrl_cli.tracking import TrackingStore
+
+    def opened() -> Any:
+        store = TrackingStore(tracking_uri)
+        try:
+            return body(store)
+        finally:
+            store.close()
+
+    return _guard_errors(opened)
+
+
+def _report(result: Any, as_json: bool) -> None:
+    if as_json:
+        typer.echo(json.dumps(result.as_json()))
+    else:
+        typer.echo(result.run_id)
+
+
+def _parse_tags(words: list[str] | None) -> dict[str, str]:
+    tags = {}
+    for word in words or []:
+        key, sep, value = word.partition("=")
+        if not sep or not key:
+            raise UserError(f"--tag {word}: expected KEY=VALUE")
+        tags[key] = value
+    return tags
+
+
 def _execute(
     preset: str,
     overrides: list[str] | None,
@@ -93,72 +147,100 @@ def _execute(
     run_name: str | None,
     as_json: bool,
     inputs: dict[str, str | None] | None = None,
+    reuse: bool | None = None,
+    parent_run: str | None = None,
+    tags: list[str] | None = None,
 ) -> None:
     """Validate everything that can be wrong with the input, then open the runs."""
     from mbrl_cli.config import resolve_config
-    from mbrl_cli.envs.gl import INSTALL_HINT, configure_rendering_backend
+    from mbrl_cli.pipeline import launch
 
-    store = None
-    try:
-        config = resolve_config(preset, overrides or [])
-        if config.env.obs == "pixels" and configure_rendering_backend() is None:
-            raise UserError(INSTALL_HINT)
-        from mbrl_cli.device import resolve_device
-        from mbrl_cli.envs import describe_env
-        from mbrl_cli.pipeline.artifacts import load_artifact
-        from mbrl_cli.pipeline.engine import RunFailed, Runner
-        from mbrl_cli.pipeline.spec import load_pipeline
-        from mbrl_cli.stages.policies import check_acting
-        from mbrl_cli.tracking import TrackingStore
-
-        pipeline = load_pipeline(config.pipeline) if stage is None else None
-        given = {k: v for k, v in (inputs or {}).items() if v}
-        check_acting(config, pipeline.stage_names() if pipeline else [stage], given)
-        spec = describe_env(config.env)
-        device = resolve_device(config.device)
-        store = TrackingStore(tracking_uri)
-        loaded = {k: load_artifact(k, store.fetch_artifact(v), device) for k, v in given.items()}
-        runner = Runner(
-            config,
-            spec,
-            store,
+    def body(store: Any) -> Any:
+        plan = launch.Launch(
+            config=resolve_config(preset, overrides or []),
             preset=Path(preset).stem,
+            stage=stage,
+            inputs={k: v for k, v in (inputs or {}).items() if v},
             experiment=experiment,
             run_name=run_name,
-            inputs=loaded,
-            input_uris=given,
-            device=device,
+            reuse=bool(reuse),
+            parent_run_id=parent_run,
+            tags=_parse_tags(tags),
         )
-        result = runner.run_stage(stage) if pipeline is None else runner.run_pipeline(pipeline)
-    except UserError as exc:
-        _fail(str(exc), 2)
-    except RunFailed as exc:
-        _fail(str(exc), 1)
-    except KeyboardInterrupt:
-        _fail("interrupted: runs marked KILLED", 130)
-    finally:
-        if store is not None:
-            store.close()
-    if as_json:
-        typer.echo(json.dumps(result.as_json()))
-    else:
-        typer.echo(result.run_id)
+        return launch.run(plan, store)
+
+    _report(_with_store(tracking_uri, body), as_json)
 
 
 @app.command()
 def run(
-    preset: PresetArg,
+    preset: Annotated[
+        str | None,
+        typer.Argument(help="A preset name (see `mbrl presets`) or a YAML file."),
+    ] = None,
     overrides: OverridesArg = None,
+    resume: Annotated[
+        str | None,
+        typer.Option(help="Continue this killed or crashed pipeline run from its checkpoint."),
+    ] = None,
+    reuse: ReuseOpt = None,
     tracking_uri: TrackingUriOpt = None,
     experiment: ExperimentOpt = None,
     run_name: RunNameOpt = None,
     as_json: JsonOpt = False,
+    parent_run: Annotated[str | None, typer.Option(hidden=True)] = None,
+    tag: Annotated[list[str] | None, typer.Option(hidden=True)] = None,
 ) -> None:
     """Run a preset's pipeline: a parent MLflow run with one nested run per stage."""
+    if resume is not None:
+        if preset is not None or overrides:
+            _fail("--resume takes its config from the run: give no preset or overrides", 2)
+        from mbrl_cli.pipeline import launch
+
+        _report(_with_store(tracking_uri, lambda store: launch.resume(store, resume)), as_json)
+        return
+    if preset is None:
+        _fail("give a PRESET (see `mbrl presets`) or --resume RUN_ID", 2)
     _execute(
         preset, overrides, stage=None, tracking_uri=tracking_uri, experiment=experiment,
-        run_name=run_name, as_json=as_json,
+        run_name=run_name, as_json=as_json, reuse=reuse, parent_run=parent_run, tags=tag,
     )  # fmt: skip
+
+
+@app.command()
+def reproduce(
+    run_id: Annotated[str, typer.Argument(help="A finished run to re-run from its config.yaml.")],
+    tracking_uri: TrackingUriOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Re-run a logged run into a new one and compare every metric (timings aside).
+
+    Exit 0 when all are identical, 1 when any differs (listed)."""
+    from mbrl_cli.console import stderr
+    from mbrl_cli.pipeline import launch
+    from mbrl_cli.tracking.compare import metric_differences, run_tree_metrics
+
+    def body(store: Any) -> Any:
+        for warning in launch.code_warnings(store, run_id):
+            stderr.print(f"[yellow]warning:[/] {warning}", highlight=False)
+        result = launch.reproduce(store, run_id)
+        found = metric_differences(
+            run_tree_metrics(store, run_id), run_tree_metrics(store, result.run_id)
+        )
+        return result, found
+
+    result, found = _with_store(tracking_uri, body)
+    if as_json:
+        summary = {**result.as_json(), "reproduces": run_id, "identical": not found,
+                   "differences": [d.__dict__ for d in found]}  # fmt: skip
+        typer.echo(json.dumps(summary))
+    else:
+        typer.echo(result.run_id)
+    from mbrl_cli.console import differences_table
+
+    differences_table(run_id, result.run_id, found)
+    if found:
+        raise typer.Exit(1)
 
 
 INPUT_OPTIONS = {"dataset": DatasetOpt, "model": ModelOpt, "actor": ActorOpt}
@@ -232,6 +314,7 @@ def _register_stage_command(stage: str, inputs: tuple[str, ...], doc: str) -> No
         inspect.Parameter("experiment", kind, default=None, annotation=ExperimentOpt),
         inspect.Parameter("run_name", kind, default=None, annotation=RunNameOpt),
         inspect.Parameter("as_json", kind, default=False, annotation=JsonOpt),
+        inspect.Parameter("reuse", kind, default=None, annotation=ReuseOpt),
     ]
     command.__signature__ = inspect.Signature([*shared, *options, *common])  # type: ignore[attr-defined]
     command.__doc__ = doc
@@ -250,6 +333,19 @@ def presets() -> None:
 
     for preset in list_presets():
         typer.echo(f"{preset.name:<28} {preset.description}")
+
+
+@app.command()
+def doctor(tracking_uri: TrackingUriOpt = None) -> None:
+    """Check the install: torch and its device, a MuJoCo 64x64 render (which GL backend),
+    gymnasium-robotics, a writable tracking store, two-run determinism. Exit 1 if any fails."""
+    from mbrl_cli.console import checks_table
+    from mbrl_cli.doctor import run_checks
+
+    checks = run_checks(tracking_uri)
+    checks_table([(c.name, c.ok, c.detail, c.fix) for c in checks])
+    if not all(c.ok for c in checks):
+        raise typer.Exit(1)
 
 
 @config_app.command("show")

@@ -39,3 +39,30 @@ def summary_table(title: str, rows: list[tuple[str, str, dict[str, float]]]) -> 
         shown = "  ".join(f"{k}={v:.4g}" for k, v in metrics.items())
         table.add_row(name, run_id, shown)
     stderr.print(table)
+
+
+def differences_table(original: str, new: str, differences: list) -> None:
+    """What `reproduce` found: a line saying all is identical, or one row per difference."""
+    if not differences:
+        stderr.print(
+            f"identical: every metric of {new[:12]} equals {original[:12]}'s (timings aside)"
+        )
+        return
+    table = Table(title=f"{len(differences)} metrics differ", title_justify="left")
+    for column in ("run", "metric", original[:12], new[:12]):
+        table.add_column(column)
+    for d in differences:
+        table.add_row(d.where, d.key, d.original, d.new)
+    stderr.print(table)
+
+
+def checks_table(rows: list[tuple[str, bool, str, str]]) -> None:
+    """`mbrl doctor`: one row per check, with what to do when it failed."""
+    table = Table(title="mbrl doctor", title_justify="left")
+    for column in ("check", "result", "detail", "fix"):
+        table.add_column(column, overflow="fold")
+    for name, ok, detail, fix in rows:
+        table.add_row(
+            name, "[green]ok[/]" if ok else "[bold red]FAIL[/]", detail, "" if ok else fix
+        )
+    stderr.print(table)

@@ -97,6 +97,7 @@ class ActorCritic:
             scale = self.scale.update(returns)
             entropy = -imagined.log_probs
             actor_loss = -(weights * (returns / scale + cfg.entropy_coef * entropy)).mean()
+        self._check_finite("actor", actor_loss)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
@@ -108,11 +109,7 @@ class ActorCritic:
         critic_loss = (
             weights * ((predicted - target) ** 2 + (predicted - values[:-1].detach()) ** 2)
         ).mean()
-        for name, loss in (("actor", actor_loss), ("critic", critic_loss)):
-            if not torch.isfinite(loss):
-                raise NonFiniteLossError(
-                    f"{name} loss is {loss.item()} at actor update {self.updates + 1}"
-                )
+        self._check_finite("critic", critic_loss)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         torch.nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.grad_clip)
@@ -131,6 +128,14 @@ class ActorCritic:
             "actor/entropy": float(entropy.mean()),
             "actor/return_scale": float(scale),
         }
+
+    def _check_finite(self, name: str, loss: Tensor) -> None:
+        """Before its optimizer steps, so the weights a checkpoint holds stay finite."""
+        if not torch.isfinite(loss):
+            raise NonFiniteLossError(
+                f"{name} loss is {loss.item()} at actor update {self.updates + 1}; "
+                f"lower actor.{name}_lr"
+            )
 
     def state_dict(self) -> dict:
         return {

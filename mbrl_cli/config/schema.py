@@ -160,6 +160,23 @@ class LoopConfig(Section):
     )
 
 
+class CheckpointConfig(Section):
+    every: int = Field(
+        1000,
+        ge=1,
+        description="Real env steps between pipeline checkpoints (one is also written at the "
+        "end of every loop iteration); `mbrl run --resume RUN_ID` continues from the last.",
+    )
+
+
+class InputsConfig(Section):
+    """Artifacts a preset starts from, e.g. a fitted model for an offline planning sweep."""
+
+    dataset: str | None = Field(None, description="Episodes: runs:/<run_id>/dataset or a path.")
+    model: str | None = Field(None, description="A world model: runs:/<run_id>/model or a path.")
+    actor: str | None = Field(None, description="An actor: runs:/<run_id>/actor or a path.")
+
+
 class RunConfig(Section):
     description: str = Field("", description="One line shown by `mbrl presets`.")
     pipeline: str = Field("collect-evaluate", description="Pipeline name from pipelines/.")
@@ -179,3 +196,5 @@ class RunConfig(Section):
     dream: DreamConfig = DreamConfig()
     plan: PlanConfig = PlanConfig()
     actor: ActorConfig = ActorConfig()
+    checkpoint: CheckpointConfig = CheckpointConfig()
+    inputs: InputsConfig = InputsConfig()

@@ -3,11 +3,14 @@
 Inside a pipeline, outputs pass between stages in memory through the `LoopState`; each
 stage keeps one nested run for the whole pipeline, so a loop iteration costs no MLflow
 run. Artifacts are written once, at the end, to the run of the stage that made them.
+Checkpoints (`pipeline/checkpoint.py`) are taken between steps, so a killed pipeline
+resumes into the same runs; steps outside the loop can be served by the stage cache.
 """
 
 from __future__ import annotations
 
 import random
+import shutil
 import traceback
 from dataclasses import dataclass, field
 from typing import Any
@@ -20,6 +23,14 @@ from mbrl_cli.config.schema import RunConfig
 from mbrl_cli.console import summary_table
 from mbrl_cli.envs import EnvSpec, MbrlEnv, make_env
 from mbrl_cli.errors import UserError
+from mbrl_cli.pipeline import cache
+from mbrl_cli.pipeline.artifacts import load_artifact
+from mbrl_cli.pipeline.checkpoint import (
+    Position,
+    latest_checkpoint,
+    load_checkpoint,
+    write_checkpoint,
+)
 from mbrl_cli.pipeline.context import StageContext, StageLog
 from mbrl_cli.pipeline.provenance import run_tags
 from mbrl_cli.pipeline.spec import LoopBlock, Pipeline, StageStep
@@ -45,6 +56,10 @@ class RunResult:
             "metrics": self.metrics,
             "experiment_id": self.experiment_id,
         }
+
+
+class ArtifactWriteError(RuntimeError):
+    """An artifact could not be written (disk full, permissions): the run fails cleanly."""
 
 
 class RunFailed(Exception):
@@ -76,7 +91,11 @@ class Runner:
         run_name: str | None = None,
         inputs: dict[str, Any] | None = None,
         input_uris: dict[str, str] | None = None,
+        input_keys: dict[str, str] | None = None,
         device: Any = "cpu",
+        reuse: bool = False,
+        parent_run_id: str | None = None,
+        extra_tags: dict[str, str] | None = None,
     ) -> None:
         seed_everything(config.seed)
         self.config = config
@@ -89,16 +108,51 @@ class Runner:
         self.state = LoopState.fresh(config.seed)
         for name, value in (inputs or {}).items():
             self.state.artifacts[name] = value
+            self.state.artifact_keys[name] = (input_keys or {}).get(name)
         self.input_uris = input_uris or {}
+        self.reuse = reuse
+        self.parent_run_id = parent_run_id
+        self.extra_tags = extra_tags or {}
         self._envs: dict[str, MbrlEnv] = {}
         self._root: RunLog | None = None
         self._stage_runs: dict[str, RunLog] = {}
         self._failing: RunLog | None = None
+        self._reused_uris: dict[str, str] = {}
+        self._checkpoints: Any = None  # the checkpoint folder of a pipeline run
+        self._last_checkpoint_steps = 0
 
     # -- public ---------------------------------------------------------------------
     def run_pipeline(self, pipeline: Pipeline) -> RunResult:
-        self._root = self._open_run(self.run_name or pipeline.name, {"mbrl.kind": "pipeline"})
-        return self._guarded(lambda: self._pipeline_body(pipeline))
+        self._root = self._open_run(
+            self.run_name or pipeline.name, {"mbrl.kind": "pipeline", **self.extra_tags}
+        )
+        self._checkpoints = self.store.checkpoint_dir(self._root.run_id)
+        self._root.set_tags({"mbrl.checkpoint_dir": str(self._checkpoints)})
+        return self._guarded(lambda: self._pipeline_body(pipeline, Position()))
+
+    def resume_pipeline(self, pipeline: Pipeline, run_id: str) -> RunResult:
+        """Goes on with a killed or crashed pipeline run from its last checkpoint, logging
+        into the same runs: metric values already stored are not sent again."""
+        record = self.store.get_run(run_id)
+        self._root = self.store.reopen_run(run_id, record.info.run_name)
+        for child in self.store.child_runs(run_id):
+            stage = child.data.tags.get("mbrl.stage")
+            if stage:
+                self._stage_runs[stage] = self.store.reopen_run(child.info.run_id, stage)
+        self._checkpoints = self.store.checkpoint_dir(run_id)
+        folder = latest_checkpoint(self._checkpoints)
+        counts: dict[str, dict[str, int]] = {}
+        last: dict[str, dict[str, float]] = {}
+        position = Position()
+        if folder is not None:
+            restored = load_checkpoint(folder, self.device)
+            self.state, position = restored.state, restored.position
+            counts, last = restored.metric_counts, restored.last_metrics
+            self._last_checkpoint_steps = restored.last_checkpoint_steps
+        for run in self._runs():
+            run.resume_after(counts.get(self._run_key(run), {}), last.get(self._run_key(run), {}))
+        self._root.set_tags({"mbrl.resumed_from": folder.name if folder else "start"})
+        return self._guarded(lambda: self._pipeline_body(pipeline, position))
 
     def run_stage(self, stage: str) -> RunResult:
         missing = [n for n in STAGES[stage].required_inputs if n not in self.state.artifacts]
@@ -106,10 +160,10 @@ class Runner:
             options = " and ".join(f"--{name}" for name in missing)
             raise UserError(f"{stage} needs {options} (an artifact URI or a local path)")
         self._root = self._open_run(
-            self.run_name or stage, {"mbrl.kind": "stage", "mbrl.stage": stage}
+            self.run_name or stage, {"mbrl.kind": "stage", "mbrl.stage": stage, **self.extra_tags}
         )
         self._stage_runs[stage] = self._root
-        return self._guarded(lambda: self._run_step(StageStep(stage)))
+        return self._guarded(lambda: self._run_step(StageStep(stage), cacheable=True))
 
     # -- runs -----------------------------------------------------------------------
     def _open_run(
@@ -117,6 +171,8 @@ class Runner:
     ) -> RunLog:
         tags = {**run_tags(self.config, self.preset), **extra_tags}
         tags.update({f"mbrl.input.{k}": v for k, v in self.input_uris.items()})
+        if parent is None and self.parent_run_id is not None:
+            tags["mlflow.parentRunId"] = self.parent_run_id
         run = self.store.start_run(self.experiment_id, name, parent=parent, tags=tags)
         run.log_params(flatten_config(self.config))
         run.log_text(config_yaml(self.config), "config.yaml")
@@ -135,25 +191,109 @@ class Runner:
         return self._envs[role]
 
     # -- execution ------------------------------------------------------------------
-    def _pipeline_body(self, pipeline: Pipeline) -> None:
-        for step in pipeline.steps:
+    def _pipeline_body(self, pipeline: Pipeline, start: Position) -> None:
+        once = [name for name in pipeline.stage_names() if pipeline.count(name) == 1]
+        for index, step in enumerate(pipeline.steps):
+            if index < start.block:
+                continue
             if isinstance(step, LoopBlock):
-                self._run_loop(step)
+                first = start.inner if index == start.block else 0
+                self._run_loop(step, index, first)
             else:
-                self._run_step(step)
+                self._run_step(step, cacheable=step.stage in once)
+                self._maybe_checkpoint(Position(index + 1))
         self._log_final_metrics()
 
-    def _run_loop(self, loop: LoopBlock) -> None:
+    def _run_loop(self, loop: LoopBlock, index: int, first: int) -> None:
+        """Passes until `loop.env_steps`; `first` > 0 resumes a pass part-way through."""
         budget = self.config.loop.env_steps
-        while self.state.env_steps < budget:
+        while first > 0 or self.state.env_steps < budget:
             before = self.state.env_steps
-            for step in loop.steps:
-                self._run_step(step)
+            for inner in range(first, len(loop.steps)):
+                self._run_step(loop.steps[inner])
+                if inner + 1 < len(loop.steps):
+                    self._maybe_checkpoint(Position(index, inner + 1))
             self.state.iteration += 1
-            if self.state.env_steps == before:
+            if self.state.env_steps == before and first == 0:
                 raise UserError("the pipeline's loop spends no real env steps: check collect.steps")
+            first = 0
+            self._checkpoint(Position(index, 0))
 
-    def _run_step(self, step: StageStep) -> None:
+    # -- checkpoints ----------------------------------------------------------------
+    def _run_key(self, run: RunLog) -> str:
+        return "" if run is self._root else run.name
+
+    def _maybe_checkpoint(self, position: Position) -> None:
+        if self.state.env_steps - self._last_checkpoint_steps >= self.config.checkpoint.every:
+            self._checkpoint(position)
+
+    def _checkpoint(self, position: Position) -> None:
+        """Flushes every run first, so the checkpoint's metric counts are what the store holds."""
+        if self._checkpoints is None:
+            return
+        runs = self._runs()
+        for run in runs:
+            run.flush()
+        folder = write_checkpoint(
+            self._checkpoints,
+            self.state,
+            position,
+            metric_counts={self._run_key(r): dict(r.metric_counts) for r in runs},
+            last_metrics={self._run_key(r): dict(r.last_metrics) for r in runs},
+        )
+        self._last_checkpoint_steps = self.state.env_steps
+        assert self._root is not None
+        self._root.set_tags(
+            {"mbrl.last_checkpoint": f"{folder.name} at {self.state.env_steps} env steps"}
+        )
+
+    # -- stage cache ----------------------------------------------------------------
+    def _cache_key(self, step: StageStep) -> str | None:
+        stage = STAGES[step.stage]
+        keys = {
+            n: self.state.artifact_keys.get(n) for n in stage.inputs if n in self.state.artifacts
+        }
+        if any(k is None for k in keys.values()):
+            return None
+        return cache.stage_key(
+            self.config,
+            step.stage,
+            dict(step.args),
+            stage.reads,
+            keys,
+            self.state,  # type: ignore[arg-type]
+        )
+
+    def _find_cached(self, key: str) -> Any | None:
+        hits = self.store.search(
+            f"tags.`{cache.KEY_TAG}` = '{key}' and attributes.status = 'FINISHED'"
+        )
+        return hits[0] if hits else None
+
+    def _reuse(self, step: StageStep, hit: Any, key: str) -> None:
+        """Takes a cached stage's artifacts, RNG states and results instead of running it."""
+        run = self._stage_run(step.stage)
+        hit_id = hit.info.run_id
+        outputs = [n for n in hit.data.tags.get(cache.OUTPUTS_TAG, "").split(",") if n]
+        for name in outputs:
+            uri = f"runs:/{hit_id}/{name}"
+            value = load_artifact(name, self.store.fetch_artifact(uri), self.device)
+            self.state.artifacts[name] = value
+            self.state.producers.pop(name, None)
+            self.state.artifact_keys[name] = f"{key}/{name}"
+            self._reused_uris[name] = uri
+        cache.apply_state_after(self.state, self.store.read_text_artifact(hit_id, cache.STATE_FILE))
+        run.set_tags({cache.REUSED_TAG: hit_id})
+        run.log_metrics(dict(hit.data.metrics), self.state.env_steps)
+
+    def _run_step(self, step: StageStep, *, cacheable: bool = False) -> None:
+        key = self._cache_key(step) if cacheable else None
+        if key is not None and self.reuse:
+            hit = self._find_cached(key)
+            if hit is not None:
+                self._reuse(step, hit, key)
+                return
+        steps_before, evaluations_before = self.state.env_steps, len(self.state.evaluations)
         stage = STAGES[step.stage]
         run = self._stage_run(step.stage)
         self._failing = run
@@ -169,6 +309,14 @@ class Runner:
         )
         stage.run(ctx)
         self._failing = None
+        produced = [name for name, by in self.state.producers.items() if by == step.stage]
+        for name in produced:
+            self.state.artifact_keys[name] = None if key is None else f"{key}/{name}"
+        if key is not None:
+            run.set_tags({cache.KEY_TAG: key, cache.OUTPUTS_TAG: ",".join(produced)})
+            run.log_text(
+                cache.state_after(self.state, steps_before, evaluations_before), cache.STATE_FILE
+            )
 
     def _log_final_metrics(self) -> None:
         assert self._root is not None
@@ -209,10 +357,16 @@ class Runner:
             if producer is None:  # an input nobody changed: it already lives elsewhere
                 continue
             run = self._stage_runs[producer]
-            folder = run.scratch_dir() / name
-            value.save(folder)
-            uris[name] = run.log_artifact_dir(folder, name)
-        return uris
+            try:
+                folder = run.scratch_dir() / name
+                value.save(folder)
+                uris[name] = run.log_artifact_dir(folder, name)
+            except OSError as exc:  # e.g. a full disk: the artifacts logged before stay whole
+                raise ArtifactWriteError(
+                    f"writing artifact '{name}' failed ({exc.strerror or exc}); "
+                    f"logged before it: {', '.join(uris) or 'none'}"
+                ) from exc
+        return {**self._reused_uris, **uris}
 
     def _runs(self) -> list[RunLog]:
         """The pipeline's run first, then each stage's (one run when a stage runs alone)."""
@@ -244,6 +398,8 @@ class Runner:
             self._envs.clear()
         for run in runs():
             run.finish(FINISHED)
+        if self._checkpoints is not None:  # its artifacts are logged: nothing left to resume
+            shutil.rmtree(self._checkpoints, ignore_errors=True)
         self._print_summary()
         return RunResult(
             run_id=self._root.run_id,

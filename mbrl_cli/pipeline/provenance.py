@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import subprocess
 from importlib import metadata
 from pathlib import Path
@@ -33,6 +35,17 @@ def git_state() -> dict[str, str]:
     return {"mbrl.git_commit": commit, "mbrl.git_dirty": str(bool(dirty)).lower()}
 
 
+@functools.cache
+def code_digest() -> str:
+    """A hash of mbrl's own Python source: the code version a cached stage
+    result is valid for, the same whether mbrl runs from a git tree or an installed wheel."""
+    digest = hashlib.sha256()
+    for path in sorted(_SOURCE_DIR.rglob("*.py")):
+        digest.update(str(path.relative_to(_SOURCE_DIR)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def package_versions() -> dict[str, str]:
     versions = {"mbrl.version": __version__}
     for package in TRACKED_PACKAGES:
@@ -48,6 +61,7 @@ def run_tags(config: RunConfig, preset: str) -> dict[str, str]:
         "mbrl.preset": preset,
         "mbrl.config_hash": config_hash(config),
         "mbrl.pipeline": config.pipeline,
+        "mbrl.code_digest": code_digest(),
         **git_state(),
         **package_versions(),
     }

@@ -40,6 +40,14 @@ class Pipeline:
     description: str
     steps: tuple[StageStep | LoopBlock, ...]
 
+    def count(self, stage: str) -> int:
+        """How many steps run `stage` (a loop block's steps counted once)."""
+        return sum(
+            inner.stage == stage
+            for step in self.steps
+            for inner in (step.steps if isinstance(step, LoopBlock) else (step,))
+        )
+
     def stage_names(self) -> list[str]:
         names: list[str] = []
         for step in self.steps:

@@ -17,8 +17,9 @@ class Evaluation:
 
 @dataclass
 class LoopState:
-    """Counters, the shared RNG, the in-memory artifacts (replay data, models, actors) and
-    which stage produced each, and the evaluation history the parent run summarizes."""
+    """Counters, the shared RNG, the in-memory artifacts (replay data, models, actors),
+    which stage produced each and its cache identity, and the evaluation history the
+    parent run summarizes."""
 
     seed: int
     rng: np.random.Generator
@@ -26,6 +27,8 @@ class LoopState:
     iteration: int = 0
     artifacts: dict[str, Any] = field(default_factory=dict)
     producers: dict[str, str] = field(default_factory=dict)
+    artifact_keys: dict[str, str | None] = field(default_factory=dict)
+    """Identity of each artifact for the stage cache; None when no key can vouch for it."""
     evaluations: list[Evaluation] = field(default_factory=list)
 
     @classmethod

@@ -16,6 +16,7 @@ from mbrl_cli.stages.rollout import collect_steps
     "collect",
     inputs=("dataset", "model", "actor"),
     summary_metrics=("collect/return_mean", "plan/ms_per_action"),
+    reads=("collect", "plan", "actor"),
 )
 def collect(ctx: StageContext) -> None:
     """Gather real transitions with a behaviour policy (random seed data with seed_phase)."""

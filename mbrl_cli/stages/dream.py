@@ -136,6 +136,7 @@ def dream_throughput(
     inputs=("model", "dataset", "actor"),
     required_inputs=("model", "dataset"),
     summary_metrics=("dream/transitions_per_s", "dream/imagined_per_real"),
+    reads=("dream", "model"),
 )
 def dream(ctx: StageContext) -> None:
     """Open-loop error vs horizon, imagined trajectories and dream throughput."""

@@ -29,6 +29,7 @@ def _due(ctx: StageContext) -> bool:
         "eval/success_rate",
         "plan/ms_per_action",
     ),
+    reads=("evaluate", "plan", "actor"),
 )
 def evaluate(ctx: StageContext) -> None:
     """Measure real returns (and success on goal tasks) at fixed evaluation seeds."""

@@ -34,6 +34,7 @@ def model_for(ctx: StageContext) -> ModelCheckpoint:
     inputs=("dataset", "model"),
     required_inputs=("dataset",),
     summary_metrics=("model/train_loss", "model/val_loss", "model/jacobian_spectral_norm"),
+    reads=("model",),
 )
 def fit_model(ctx: StageContext) -> None:
     """Fit the world model to real episodes (continuing from --model when given)."""

@@ -20,6 +20,8 @@ class StageDef:
     required_inputs: tuple[str, ...] = ()
     """Those of `inputs` it cannot run without."""
     summary_metrics: tuple[str, ...] = ()
+    reads: tuple[str, ...] = ()
+    """Config sections its result depends on (with `seed`, `device`, `env`): its cache key."""
 
 
 STAGES: dict[str, StageDef] = {}
@@ -31,11 +33,12 @@ def register_stage(
     inputs: tuple[str, ...] = (),
     required_inputs: tuple[str, ...] = (),
     summary_metrics: tuple[str, ...] = (),
+    reads: tuple[str, ...] = (),
 ) -> Callable[[Callable[[StageContext], None]], Callable[[StageContext], None]]:
     def decorate(run: Callable[[StageContext], None]) -> Callable[[StageContext], None]:
         doc = (run.__doc__ or "").strip().splitlines()
         STAGES[name] = StageDef(
-            name, run, doc[0] if doc else name, inputs, required_inputs, summary_metrics
+            name, run, doc[0] if doc else name, inputs, required_inputs, summary_metrics, reads
         )
         return run
 

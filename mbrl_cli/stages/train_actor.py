@@ -30,6 +30,7 @@ def start_latents(ctx: StageContext, world, sampler: SequenceSampler, count: int
     inputs=("model", "dataset", "actor"),
     required_inputs=("model", "dataset"),
     summary_metrics=("actor/imagined_return", "actor/critic_loss"),
+    reads=("actor", "model"),
 )
 def train_actor(ctx: StageContext) -> None:
     """Train the actor and critic inside the world model, from real start latents."""

@@ -7,10 +7,12 @@ once, and so that nothing global leaks between runs in one process.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import shutil
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +35,55 @@ def _is_local_store(uri: str) -> bool:
     return uri.startswith("sqlite:")
 
 
+LOCK_RETRIES = 40
+LOCK_BACKOFF_S = (0.05, 2.0)
+
+
+def _is_lock_error(exc: BaseException) -> bool:
+    text = str(exc).lower()
+    return "database is locked" in text or "database table is locked" in text
+
+
+class _RetryingClient:
+    """MlflowClient whose calls wait out sqlite's writer lock: several `mbrl run` processes
+    (or sweep workers) share one sqlite file, and a writer that finds it locked retries
+    with backoff instead of losing the values it was logging."""
+
+    def __init__(self, client: Any) -> None:
+        self._client = client
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._client, name)
+        if not callable(attr):
+            return attr
+
+        def call(*args: Any, **kwargs: Any) -> Any:
+            delay = LOCK_BACKOFF_S[0]
+            for attempt in range(LOCK_RETRIES):
+                try:
+                    return attr(*args, **kwargs)
+                except Exception as exc:
+                    if not _is_lock_error(exc) or attempt == LOCK_RETRIES - 1:
+                        raise
+                    time.sleep(delay)
+                    delay = min(delay * 2, LOCK_BACKOFF_S[1])
+            raise AssertionError("unreachable")
+
+        return call
+
+
+@contextmanager
+def _file_lock(path: Path):
+    """An exclusive lock across processes (creating a fresh sqlite store is not safe to race)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 class RunLog:
     """One MLflow run: params, tags, batched metrics, artifacts; finished exactly once."""
 
@@ -41,6 +92,8 @@ class RunLog:
         self.run_id = run_id
         self.name = name
         self.last_metrics: dict[str, float] = {}
+        self.metric_counts: dict[str, int] = {}
+        self._skip: dict[str, int] = {}
         self.artifacts: dict[str, str] = {}
         self._pending: list[Any] = []
         self._flushed_at = time.monotonic()
@@ -67,11 +120,24 @@ class RunLog:
 
         now = int(time.time() * 1000)
         for key, value in metrics.items():
-            self._pending.append(Metric(key, float(value), now, int(step)))
             self.last_metrics[key] = float(value)
+            self.metric_counts[key] = self.metric_counts.get(key, 0) + 1
+            if self._skip.get(key, 0) > 0:  # already in the store from before a resume
+                self._skip[key] -= 1
+                continue
+            self._pending.append(Metric(key, float(value), now, int(step)))
         stale = time.monotonic() - self._flushed_at > FLUSH_EVERY_S
         if stale or len(self._pending) >= MAX_METRICS_PER_BATCH:
             self.flush()
+
+    def resume_after(self, counts: dict[str, int], last: dict[str, float]) -> None:
+        """Continues a run from a checkpoint that had logged `counts` values per metric: the
+        values the store holds beyond those were logged after the checkpoint, and the same
+        values come again as the run replays from it, so that many are not sent twice."""
+        stored = self.store.metric_counts(self.run_id)
+        self._skip = {k: n - counts.get(k, 0) for k, n in stored.items() if n > counts.get(k, 0)}
+        self.metric_counts = dict(counts)
+        self.last_metrics = dict(last)
 
     def flush(self) -> None:
         self._flushed_at = time.monotonic()
@@ -127,10 +193,24 @@ class TrackingStore:
         from mlflow.tracking import MlflowClient
 
         self.uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or default_tracking_uri()
-        if self.uri.startswith("sqlite:///"):
-            Path(self.uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
-        self.client = MlflowClient(tracking_uri=self.uri)
+        if _is_local_store(self.uri):
+            db = Path(self.uri.removeprefix("sqlite:///"))
+            with _file_lock(db.with_name(db.name + ".lock")):  # creating the db, migrating it
+                self.client = _RetryingClient(MlflowClient(tracking_uri=self.uri))
+                self.client.search_experiments(max_results=1)
+        else:
+            self.client = _RetryingClient(MlflowClient(tracking_uri=self.uri))
         self.scratch = tempfile.mkdtemp(prefix="mbrl-")
+
+    @property
+    def local_root(self) -> Path:
+        """Where local-only files (checkpoints) live: beside a sqlite store, else `runs/`."""
+        if _is_local_store(self.uri):
+            return Path(self.uri.removeprefix("sqlite:///")).parent.resolve()
+        return DEFAULT_STORE_DIR.resolve()
+
+    def checkpoint_dir(self, run_id: str) -> Path:
+        return self.local_root / "checkpoints" / run_id
 
     def close(self) -> None:
         shutil.rmtree(self.scratch, ignore_errors=True)
@@ -167,6 +247,39 @@ class TrackingStore:
 
     def run_status(self, run_id: str) -> str:
         return self.client.get_run(run_id).info.status
+
+    def get_run(self, run_id: str) -> Any:
+        """The MLflow run, or a UserError naming the id when the store has none."""
+        from mlflow.exceptions import MlflowException
+
+        try:
+            return self.client.get_run(run_id)
+        except MlflowException:
+            raise UserError(f"run {run_id} not found in {self.uri}") from None
+
+    def reopen_run(self, run_id: str, name: str) -> RunLog:
+        """A run to go on logging into (a resumed pipeline): RUNNING again."""
+        self.client.update_run(run_id, status="RUNNING")
+        return RunLog(self, run_id, name)
+
+    def metric_counts(self, run_id: str) -> dict[str, int]:
+        keys = self.client.get_run(run_id).data.metrics.keys()
+        return {key: len(self.client.get_metric_history(run_id, key)) for key in keys}
+
+    def search(self, filter_string: str, experiment_ids: list[str] | None = None) -> list[Any]:
+        """Runs matching an MLflow filter, across every experiment unless ids are given."""
+        ids = experiment_ids or [e.experiment_id for e in self.client.search_experiments()]
+        if not ids:
+            return []
+        return list(self.client.search_runs(ids, filter_string, max_results=50_000))
+
+    def child_runs(self, parent_id: str) -> list[Any]:
+        parent = self.get_run(parent_id)
+        return self.search(f"tags.mlflow.parentRunId = '{parent_id}'", [parent.info.experiment_id])
+
+    def read_text_artifact(self, run_id: str, path: str) -> str:
+        local = self.fetch_artifact(f"runs:/{run_id}/{path}")
+        return local.read_text()
 
     def fetch_artifact(self, uri: str) -> Path:
         """A local path for an input: `runs:/<id>/<path>`, any MLflow artifact URI, or a file."""

@@ -1,0 +1,102 @@
+"""The stage cache: a stage whose inputs, settings, RNG state and code match a FINISHED
+run is not run again; its artifacts are used instead.
+
+A key hashes the stage's name and structural arguments, the config sections it reads
+(with `seed`, `device` and `env`), the identity of each input artifact (its sha256 when
+it came from outside, the producing stage's key when an earlier cached stage made it),
+the RNG states it starts from and the code digest. A stage that runs more than once in a
+pipeline (the online loop's) has no key: its artifacts are the last pass's, not one
+pass's. The run that really computed a result records `stage_state.json`: the RNG states
+after it and what it changed in the loop state, so a reusing pipeline goes on exactly as
+if the stage had run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from mbrl_cli.config.schema import RunConfig
+from mbrl_cli.data.digests import META_NAME, file_digest
+from mbrl_cli.pipeline.provenance import code_digest
+from mbrl_cli.pipeline.state import Evaluation, LoopState
+
+KEY_TAG = "mbrl.stage_key"
+OUTPUTS_TAG = "mbrl.outputs"
+REUSED_TAG = "mbrl.reused_from"
+STATE_FILE = "stage_state.json"
+
+
+def _sha(value: Any) -> str:
+    return hashlib.sha256(json.dumps(value, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def rng_fingerprint(state: LoopState) -> str:
+    return _sha([state.rng.bit_generator.state, torch.get_rng_state().tolist()])
+
+
+def stage_key(
+    config: RunConfig,
+    stage: str,
+    args: dict[str, Any],
+    reads: tuple[str, ...],
+    input_keys: dict[str, str],
+    state: LoopState,
+) -> str:
+    sections = {name: getattr(config, name).model_dump(mode="json") for name in reads}
+    return _sha(
+        {
+            "stage": stage,
+            "args": args,
+            "seed": config.seed,
+            "device": config.device,
+            "env": config.env.model_dump(mode="json"),
+            "sections": sections,
+            "inputs": input_keys,
+            "rng": rng_fingerprint(state),
+            "code": code_digest(),
+        }
+    )[:32]
+
+
+def input_digest(path: Path) -> str:
+    """An external artifact's identity: the sha256 its meta.json records, else its bytes'."""
+    folder = path if path.is_dir() else path.parent
+    meta = folder / META_NAME
+    if meta.is_file():
+        recorded = json.loads(meta.read_text()).get("sha256")
+        if recorded:
+            return str(recorded)
+    if path.is_file():
+        return file_digest(path)
+    return _sha(sorted(file_digest(p) for p in path.rglob("*") if p.is_file()))
+
+
+def state_after(state: LoopState, steps_before: int, evaluations_before: int) -> str:
+    return json.dumps(
+        {
+            "loop_rng": state.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state().tolist(),
+            "env_steps_spent": state.env_steps - steps_before,
+            "evaluations": [  # steps relative to the stage's start
+                {**asdict(e), "env_steps": e.env_steps - steps_before}
+                for e in state.evaluations[evaluations_before:]
+            ],
+        }
+    )
+
+
+def apply_state_after(state: LoopState, text: str) -> None:
+    saved = json.loads(text)
+    state.rng.bit_generator.state = saved["loop_rng"]
+    torch.set_rng_state(torch.tensor(saved["torch_rng"], dtype=torch.uint8))
+    for evaluation in saved["evaluations"]:
+        state.evaluations.append(
+            Evaluation(**{**evaluation, "env_steps": state.env_steps + evaluation["env_steps"]})
+        )
+    state.env_steps += int(saved["env_steps_spent"])

@@ -1,0 +1,213 @@
+"""Runs that survive faults and reproduce exactly: resume, reproduce, guards, concurrency."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from mbrl_cli.pipeline.checkpoint import latest_checkpoint, load_checkpoint
+from mbrl_cli.tracking import TrackingStore
+from mbrl_cli.tracking.compare import metric_differences, run_tree_metrics
+from tests.conftest import TINY, running_runs
+
+# three loop passes with a checkpoint after each collect, so a kill lands mid-run
+RESUMABLE = [*TINY, "loop.env_steps=500", "collect.steps=100", "checkpoint.every=100"]
+
+
+def _mbrl(*args: str, uri: str, **kwargs) -> subprocess.Popen:
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    command = [sys.executable, "-m", "mbrl_cli", *args, "--tracking-uri", uri]
+    return subprocess.Popen(command, env=env, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, **kwargs)  # fmt: skip
+
+
+def _finish(process: subprocess.Popen, timeout: float = 300) -> str:
+    out, err = process.communicate(timeout=timeout)
+    assert process.returncode == 0, err[-2000:]
+    return out.strip().splitlines()[-1]
+
+
+def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None:
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    reference = _finish(_mbrl("run", "quickstart", *RESUMABLE, uri=uri))
+    victim = _mbrl("run", "quickstart", *RESUMABLE, uri=uri)
+    checkpoints = tmp_path / "checkpoints"
+    deadline = time.monotonic() + 240
+    while not list(checkpoints.glob("*/ckpt-000002")):
+        assert victim.poll() is None, victim.stderr.read()[-2000:] if victim.stderr else ""
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    time.sleep(1.0)  # into the next stage, so metrics beyond the checkpoint are in the store
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    (killed,) = [p.name for p in checkpoints.iterdir()]
+    store = TrackingStore(uri)
+    assert store.run_status(killed) == "RUNNING"
+    resumed = _finish(_mbrl("run", "--resume", killed, uri=uri))
+    assert resumed == killed  # the same MLflow run goes on
+    assert store.run_status(killed) == "FINISHED"
+    assert store.get_run(killed).data.tags["mbrl.resumed_from"].startswith("ckpt-")
+    # every metric's whole history equal: nothing logged twice, nothing missing
+    assert (
+        metric_differences(run_tree_metrics(store, reference), run_tree_metrics(store, killed))
+        == []
+    )
+    assert not (checkpoints / killed).exists()  # a finished run keeps no checkpoint
+    again = _mbrl("run", "--resume", killed, uri=uri)
+    again.communicate(timeout=120)
+    assert again.returncode == 2  # nothing left to resume
+
+
+def test_reproduce_reports_identical_metrics(cli, client) -> None:
+    first = json.loads(cli("run", "quickstart", *TINY, "--json", "--experiment", "repro").stdout)
+    result = cli("reproduce", first["run_id"], "--json")
+    assert result.exit_code == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["identical"] and summary["reproduces"] == first["run_id"]
+    assert summary["run_id"] != first["run_id"]
+    assert "identical" in result.stderr
+    tags = client.get_run(summary["run_id"]).data.tags
+    assert tags["mbrl.reproduces"] == first["run_id"]
+
+
+def test_reproduce_lists_what_differs(cli, monkeypatch) -> None:
+    first = json.loads(cli("run", "quickstart", *TINY, "--json", "--experiment", "repro").stdout)
+    from mbrl_cli.pipeline import engine
+
+    real = engine.seed_everything
+    monkeypatch.setattr(engine, "seed_everything", lambda seed: real(seed + 1))
+    result = cli("reproduce", first["run_id"])
+    assert result.exit_code == 1
+    assert "differ" in result.stderr
+
+
+def test_one_seed_gives_bitwise_identical_metric_histories(cli, tracking_uri) -> None:
+    runs = [json.loads(cli("run", "quickstart", *TINY, "seed=3", "--json").stdout)["run_id"]
+            for _ in range(2)]  # fmt: skip
+    store = TrackingStore(tracking_uri)
+    first, second = (run_tree_metrics(store, r) for r in runs)
+    assert metric_differences(first, second) == []
+    assert set(first) == {"pipeline", "collect", "fit-model", "evaluate"}
+    other = json.loads(cli("run", "quickstart", *TINY, "seed=4", "--json").stdout)["run_id"]
+    assert metric_differences(first, run_tree_metrics(store, other)) != []
+
+
+def test_nan_loss_fails_the_run_and_keeps_a_loadable_checkpoint(cli, client, tracking_uri) -> None:
+    result = cli(
+        "run", "pendulum-tdmpc", "collect.seed_steps=200", "loop.env_steps=400",
+        "collect.steps=100", "evaluate.episodes=1", "model.updates=20", "model.lr=1.0",
+        "model.grad_clip=1e9", "plan.samples=32", "plan.iterations=1", "checkpoint.every=100",
+        "--experiment", "nan-guard",
+    )  # fmt: skip
+    assert result.exit_code == 1
+    assert "model loss is nan at update" in result.stderr and "model.lr" in result.stderr
+    experiment = client.get_experiment_by_name("nan-guard")
+    runs = client.search_runs([experiment.experiment_id])
+    assert {r.info.status for r in runs} == {"FAILED"}
+    parent = next(r for r in runs if r.data.tags.get("mbrl.kind") == "pipeline")
+    folder = latest_checkpoint(Path(parent.data.tags["mbrl.checkpoint_dir"]))
+    assert folder is not None
+    restored = load_checkpoint(folder, "cpu")
+    assert restored.state.env_steps == 200 and len(restored.state.artifacts["dataset"]) > 0
+
+
+def test_a_kill_while_writing_a_checkpoint_leaves_the_last_one(tmp_path, monkeypatch) -> None:
+    from mbrl_cli.data import Episodes
+    from mbrl_cli.pipeline import checkpoint
+    from mbrl_cli.pipeline.checkpoint import Position, write_checkpoint
+    from mbrl_cli.pipeline.state import LoopState
+    from tests.systems import linear_episodes
+
+    state = LoopState.fresh(0)
+    state.produce("dataset", linear_episodes(2, 10), "collect")
+    state.env_steps = 10
+    write_checkpoint(tmp_path, state, Position(1), metric_counts={}, last_metrics={})
+    state.env_steps = 20
+
+    def power_cut(*args) -> None:
+        raise OSError(errno.EIO, "power cut")
+
+    monkeypatch.setattr(checkpoint.os, "rename", power_cut)
+    with pytest.raises(OSError):
+        write_checkpoint(tmp_path, state, Position(2), metric_counts={}, last_metrics={})
+    restored = load_checkpoint(latest_checkpoint(tmp_path), "cpu")
+    assert restored.state.env_steps == 10 and restored.position == Position(1)
+    assert isinstance(restored.state.artifacts["dataset"], Episodes)
+
+
+def test_a_tampered_pipeline_checkpoint_is_refused(tmp_path) -> None:
+    from mbrl_cli.errors import UserError
+    from mbrl_cli.pipeline.checkpoint import Position, write_checkpoint
+    from mbrl_cli.pipeline.state import LoopState
+    from tests.systems import linear_episodes
+
+    state = LoopState.fresh(0)
+    state.produce("dataset", linear_episodes(2, 10), "collect")
+    folder = write_checkpoint(tmp_path, state, Position(), metric_counts={}, last_metrics={})
+    npz = folder / "artifacts" / "dataset" / "episodes.npz"
+    npz.write_bytes(npz.read_bytes()[:-10])
+    with pytest.raises(UserError, match="digest"):
+        load_checkpoint(folder, "cpu")
+
+
+def test_disk_full_while_writing_an_artifact_fails_cleanly(cli, client, monkeypatch) -> None:
+    from mbrl_cli.models.checkpoint import ModelCheckpoint
+
+    def full(self, directory) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ModelCheckpoint, "save", full)
+    result = cli("run", "quickstart", *TINY, "--experiment", "disk-full")
+    assert result.exit_code == 1
+    assert "writing artifact 'model' failed (No space left on device)" in result.stderr
+    experiment = client.get_experiment_by_name("disk-full")
+    runs = client.search_runs([experiment.experiment_id])
+    assert {r.info.status for r in runs} == {"FAILED"}
+    collect = next(r for r in runs if r.data.tags.get("mbrl.stage") == "collect")
+    monkeypatch.undo()
+    from mlflow.artifacts import download_artifacts
+
+    from mbrl_cli.data import Episodes
+
+    local = download_artifacts(run_id=collect.info.run_id, artifact_path="dataset",
+                               tracking_uri=client._tracking_client.tracking_uri)  # fmt: skip
+    assert len(Episodes.load(Path(local))) > 0  # logged before the failure, still whole
+
+
+def test_four_concurrent_runs_into_one_sqlite_store_lose_nothing(tmp_path: Path) -> None:
+    uri = f"sqlite:///{tmp_path / 'fresh' / 'mlflow.db'}"  # a store none of them has created
+    processes = [
+        _mbrl("run", "quickstart", *TINY, "collect.policy=random", "evaluate.policy=random",
+              f"seed={seed}", "--json", uri=uri)
+        for seed in range(4)
+    ]  # fmt: skip
+    summaries = [json.loads(_finish(p)) for p in processes]
+    store = TrackingStore(uri)
+    trees = [run_tree_metrics(store, s["run_id"]) for s in summaries]
+    for summary, tree in zip(summaries, trees, strict=True):
+        assert store.run_status(summary["run_id"]) == "FINISHED"
+        assert set(tree) == {"pipeline", "collect", "fit-model", "evaluate"}
+        assert "final/eval_return_mean" in tree["pipeline"]
+    # the same pipeline logs the same number of values per metric whatever its seed
+    counts = [{(w, k): len(v) for w, run in t.items() for k, v in run.items()} for t in trees]
+    assert all(c == counts[0] for c in counts)
+    assert running_runs(store.client) == []
+
+
+def test_doctor_passes_here_and_names_a_fix_when_rendering_fails(cli, monkeypatch) -> None:
+    result = cli("doctor")
+    assert result.exit_code == 0, result.stderr
+    for check in ("torch", "mujoco render", "gymnasium-robotics", "tracking store", "determinism"):
+        assert check in result.stderr
+    monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
+    result = cli("doctor")
+    assert result.exit_code == 1
+    assert "FAIL" in result.stderr and "apt-get install" in result.stderr
