@@ -44,7 +44,7 @@ def stage_key(
     config: RunConfig,
     stage: str,
     args: dict[str, Any],
-    reads: tuple[str, ...],
+    reads: tuple[str, ...],  # the stage's config sections
     input_keys: dict[str, str],
     state: LoopState,
 ) -> str:

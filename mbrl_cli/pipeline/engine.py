@@ -259,9 +259,9 @@ class Runner:
             self.config,
             step.stage,
             dict(step.args),
-            stage.reads,
-            keys,
-            self.state,  # type: ignore[arg-type]
+            stage.reads(self.config),
+            keys,  # type: ignore[arg-type]  (no None left)
+            self.state,
         )
 
     def _find_cached(self, key: str) -> Any | None:

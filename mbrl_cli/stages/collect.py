@@ -7,7 +7,7 @@ import time
 from mbrl_cli.console import progress_bar
 from mbrl_cli.data import Episodes
 from mbrl_cli.pipeline.context import StageContext
-from mbrl_cli.stages.policies import build_policy, policy_metrics
+from mbrl_cli.stages.policies import POLICY_SECTIONS, build_policy, policy_metrics
 from mbrl_cli.stages.registry import register_stage
 from mbrl_cli.stages.rollout import collect_steps
 
@@ -16,7 +16,7 @@ from mbrl_cli.stages.rollout import collect_steps
     "collect",
     inputs=("dataset", "model", "actor"),
     summary_metrics=("collect/return_mean", "plan/ms_per_action"),
-    reads=("collect", "plan", "actor"),
+    reads=lambda c: ("collect", *POLICY_SECTIONS[c.collect.policy]),
 )
 def collect(ctx: StageContext) -> None:
     """Gather real transitions with a behaviour policy (random seed data with seed_phase)."""

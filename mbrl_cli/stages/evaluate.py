@@ -6,7 +6,7 @@ import numpy as np
 
 from mbrl_cli.pipeline.context import StageContext
 from mbrl_cli.pipeline.state import Evaluation
-from mbrl_cli.stages.policies import build_policy, policy_metrics
+from mbrl_cli.stages.policies import POLICY_SECTIONS, build_policy, policy_metrics
 from mbrl_cli.stages.registry import register_stage
 from mbrl_cli.stages.rollout import run_episode
 from mbrl_cli.video import save_gif
@@ -29,7 +29,7 @@ def _due(ctx: StageContext) -> bool:
         "eval/success_rate",
         "plan/ms_per_action",
     ),
-    reads=("evaluate", "plan", "actor"),
+    reads=lambda c: ("evaluate", *POLICY_SECTIONS[c.evaluate.policy]),
 )
 def evaluate(ctx: StageContext) -> None:
     """Measure real returns (and success on goal tasks) at fixed evaluation seeds."""

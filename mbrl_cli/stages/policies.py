@@ -14,6 +14,8 @@ from mbrl_cli.policies import Policy, RandomPolicy
 # Which artifact each learned policy acts from, and which stage makes it.
 NEEDS = {"planner": "model", "actor": "actor"}
 MADE_BY = {"fit-model": "model", "train-actor": "actor"}
+# The config sections a policy's actions depend on (an actor's live in its artifact).
+POLICY_SECTIONS: dict[str, tuple[str, ...]] = {"random": (), "planner": ("plan",), "actor": ()}
 
 
 def check_acting(config: RunConfig, stages: Iterable[str], inputs: Iterable[str]) -> None:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from mbrl_cli.config.schema import RunConfig
     from mbrl_cli.pipeline.context import StageContext
 
 
@@ -20,8 +21,9 @@ class StageDef:
     required_inputs: tuple[str, ...] = ()
     """Those of `inputs` it cannot run without."""
     summary_metrics: tuple[str, ...] = ()
-    reads: tuple[str, ...] = ()
-    """Config sections its result depends on (with `seed`, `device`, `env`): its cache key."""
+    reads: Callable[[RunConfig], tuple[str, ...]] = lambda config: ()
+    """Config sections its result depends on (with `seed`, `device`, `env`), for the cache
+    key; a function, since e.g. collect reads `plan` only when it plans."""
 
 
 STAGES: dict[str, StageDef] = {}
@@ -33,12 +35,13 @@ def register_stage(
     inputs: tuple[str, ...] = (),
     required_inputs: tuple[str, ...] = (),
     summary_metrics: tuple[str, ...] = (),
-    reads: tuple[str, ...] = (),
+    reads: tuple[str, ...] | Callable[[RunConfig], tuple[str, ...]] = (),
 ) -> Callable[[Callable[[StageContext], None]], Callable[[StageContext], None]]:
     def decorate(run: Callable[[StageContext], None]) -> Callable[[StageContext], None]:
         doc = (run.__doc__ or "").strip().splitlines()
+        sections = reads if callable(reads) else lambda config, fixed=tuple(reads): fixed
         STAGES[name] = StageDef(
-            name, run, doc[0] if doc else name, inputs, required_inputs, summary_metrics, reads
+            name, run, doc[0] if doc else name, inputs, required_inputs, summary_metrics, sections
         )
         return run
 
