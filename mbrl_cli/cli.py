@@ -336,6 +336,96 @@ def presets() -> None:
 
 
 @app.command()
+def sweep(
+    preset: PresetArg,
+    grid: Annotated[
+        list[str],
+        typer.Argument(
+            help="key=v1,v2,... per swept key (a comma inside brackets is part of a value); "
+            "a key with one value is fixed for every trial.",
+        ),
+    ],
+    executor: Annotated[str, typer.Option(help="local (processes here) or ray.")] = "local",
+    workers: Annotated[
+        int | None, typer.Option(min=1, help="Trials at once; default: the number of cores.")
+    ] = None,
+    ray_address: Annotated[
+        str | None,
+        typer.Option(help="Ray cluster address (ray://HOST:PORT, auto); default: a local Ray."),
+    ] = None,
+    reuse: ReuseOpt = None,
+    tracking_uri: TrackingUriOpt = None,
+    experiment: ExperimentOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Run the grid's cross product as child runs of one sweep run, then summarize each cell
+    (mean and bootstrap 95% interval over seeds); the summary CSV and PNG go on the sweep run.
+
+    Exit status: 0 when every trial finished, else the number that did not (at most 100).
+    Stages outside the loop are reused across trials by default in offline pipelines."""
+    from mbrl_cli.sweep.orchestrate import Sweep
+
+    def body(store: Any) -> Any:
+        return Sweep(preset, grid, store, executor=executor, workers=workers,
+                     ray_address=ray_address, experiment=experiment, reuse=reuse).run()  # fmt: skip
+
+    result = _with_store(tracking_uri, body)
+    typer.echo(json.dumps(result.as_json()) if as_json else result.run_id)
+    unfinished = result.failed + result.killed
+    if unfinished:
+        from mbrl_cli.console import stderr
+
+        stderr.print(f"[red]{unfinished} of {result.trials} trials did not finish[/]")
+        raise typer.Exit(min(unfinished, 100))
+
+
+@app.command()
+def compare(
+    ids: Annotated[list[str], typer.Argument(help="Run ids and/or sweep ids.")],
+    out: Annotated[Path, typer.Option(help="Folder for compare.csv and compare.png.")] = Path(
+        "runs/compare"
+    ),
+    tracking_uri: TrackingUriOpt = None,
+) -> None:
+    """The sweep summary for given runs or sweeps: cells grouped by the config keys that
+    differ (seed aside), with a table of those differences."""
+    from mbrl_cli.sweep.compare import compare_runs
+
+    paths = _with_store(tracking_uri, lambda store: compare_runs(store, ids, out))
+    for path in paths:
+        typer.echo(str(path))
+
+
+@app.command()
+def ui(
+    port: Annotated[int, typer.Option(min=1, max=65535, help="Port on 127.0.0.1.")] = 5000,
+    tracking_uri: TrackingUriOpt = None,
+) -> None:
+    """Start the MLflow UI on the store (default runs/mlflow.db), on loopback; Ctrl-C stops it."""
+    import subprocess
+
+    from mbrl_cli.tracking.store import default_tracking_uri
+
+    uri = tracking_uri or default_tracking_uri()
+    if uri.startswith("http"):
+        typer.echo(uri)
+        return
+    command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,
+               "--host", "127.0.0.1", "--port", str(port)]  # fmt: skip
+    if uri.startswith("sqlite:///"):
+        db = Path(uri.removeprefix("sqlite:///"))
+        command += ["--default-artifact-root", (db.parent / "artifacts").resolve().as_uri()]
+    process = subprocess.Popen(command)
+    typer.echo(f"http://127.0.0.1:{port}", err=False)
+    sys.stdout.flush()
+    try:
+        process.wait()
+    except KeyboardInterrupt:
+        process.terminate()
+        process.wait()
+
+
+@app.command()
 def doctor(tracking_uri: TrackingUriOpt = None) -> None:
     """Check the install: torch and its device, a MuJoCo 64x64 render (which GL backend),
     gymnasium-robotics, a writable tracking store, two-run determinism. Exit 1 if any fails."""

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+if TYPE_CHECKING:
+    from mbrl_cli.sweep.summary import Interval
 
 
 def open_loop_error_plot(
@@ -51,6 +55,45 @@ def plan_paths_plot(
     ax.set(xlabel="x", ylabel="y", title="imagined plans vs the real path")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def sweep_plot(
+    lines: dict[str, list[tuple[Any, Interval]]],
+    x_key: str | None,
+    y_label: str,
+    path: Path,
+    title: str,
+) -> Path:
+    """Mean with its 95% interval per cell: a line per group along a numeric key, or bars."""
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    if x_key is None:
+        (points,) = lines.values()
+        labels = [str(x) for x, _ in points]
+        means = np.array([iv.mean for _, iv in points])
+        low = means - np.array([iv.low for _, iv in points])
+        high = np.array([iv.high for _, iv in points]) - means
+        ax.bar(range(len(points)), means, yerr=[low, high], capsize=4, color="tab:blue")
+        ax.set_xticks(range(len(points)), labels, rotation=20, ha="right", fontsize=7)
+    else:
+        for label, points in lines.items():
+            points = sorted(points, key=lambda p: p[0])
+            xs = np.array([x for x, _ in points], dtype=float)
+            means = np.array([iv.mean for _, iv in points])
+            ax.plot(xs, means, marker="o", label=label or y_label)
+            ax.fill_between(
+                xs,
+                [iv.low for _, iv in points],
+                [iv.high for _, iv in points],
+                alpha=0.2,
+            )
+        ax.set_xlabel(x_key)
+        ax.legend(fontsize=7)
+    ax.set(ylabel=y_label, title=title)
+    ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -1,0 +1,71 @@
+"""`mbrl compare`: the sweep summary for any runs, grouped by the config keys that differ."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from mbrl_cli.errors import UserError
+from mbrl_cli.sweep import summary
+from mbrl_cli.sweep.grid import SEED_KEY
+from mbrl_cli.tracking import TrackingStore
+
+IGNORED_KEYS = {SEED_KEY, "description"}
+
+
+def expand(store: TrackingStore, ids: list[str]) -> list[Any]:
+    """Each id's runs: a sweep stands for its trials, a run for itself."""
+    from mbrl_cli.sweep.orchestrate import SWEEP_TAG
+
+    runs: list[Any] = []
+    for run_id in ids:
+        run = store.get_run(run_id)
+        if run.data.tags.get("mbrl.kind") == "sweep":
+            trials = store.search(f"tags.`{SWEEP_TAG}` = '{run_id}'", [run.info.experiment_id])
+            runs.extend(t for t in trials if t.info.run_id != run_id)
+        else:
+            runs.append(run)
+    if not runs:
+        raise UserError("nothing to compare: the sweeps given have no trials")
+    return runs
+
+
+def differing_keys(runs: list[Any]) -> list[str]:
+    keys = sorted({k for run in runs for k in run.data.params} - IGNORED_KEYS)
+    return [k for k in keys if len({run.data.params.get(k) for run in runs}) > 1]
+
+
+def differences_table(runs: list[Any], keys: list[str]) -> None:
+    from rich.table import Table
+
+    from mbrl_cli.console import stderr
+
+    if not keys:
+        stderr.print("config: the runs differ in no key but the seed")
+        return
+    table = Table(title="config differences", title_justify="left")
+    for column in ("run", "name", SEED_KEY, *keys):
+        table.add_column(column)
+    for run in runs:
+        params = run.data.params
+        table.add_row(run.info.run_id[:12], run.info.run_name or "", params.get(SEED_KEY, "-"),
+                      *(params.get(k, "-") for k in keys))  # fmt: skip
+    stderr.print(table)
+
+
+def compare_runs(store: TrackingStore, ids: list[str], out: Path) -> list[Path]:
+    runs = expand(store, ids)
+    keys = differing_keys(runs)
+    differences_table(runs, keys)
+    results = [
+        summary.trial_result(
+            run, {k: run.data.params.get(k, "-") for k in keys}, run.data.params.get(SEED_KEY)
+        )
+        for run in runs
+    ]
+    cells = summary.summarize(results)
+    title = f"compare {len(runs)} runs"
+    summary.print_table(title, cells)
+    out.mkdir(parents=True, exist_ok=True)
+    return [summary.write_csv(cells, out / "compare.csv"),
+            summary.plot(cells, out / "compare.png", title)]  # fmt: skip

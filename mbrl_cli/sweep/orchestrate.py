@@ -1,0 +1,238 @@
+"""`mbrl sweep`: a parent run, one child pipeline run per grid cell, then the summary.
+
+Trials are tagged `mbrl.sweep_id`, `mbrl.sweep_trial` and `mbrl.sweep_cell` and keep
+their config as params, so the MLflow UI groups them by `plan.horizon`, `seed`, ...
+A trial that fails is recorded FAILED with its error (a trial whose config is invalid
+never starts a process: its FAILED run holds the message); the others go on.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from mbrl_cli.config import resolve_config
+from mbrl_cli.config.resolve import parse_override
+from mbrl_cli.errors import UserError
+from mbrl_cli.pipeline.spec import LoopBlock, load_pipeline
+from mbrl_cli.sweep import summary
+from mbrl_cli.sweep.executors import Trial, TrialOutcome, make_executor
+from mbrl_cli.sweep.grid import Cell, cells, parse_grid
+from mbrl_cli.tracking import RunLog, TrackingStore
+from mbrl_cli.tracking.store import FAILED, FINISHED, KILLED
+
+SWEEP_TAG, TRIAL_TAG, CELL_TAG = "mbrl.sweep_id", "mbrl.sweep_trial", "mbrl.sweep_cell"
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    run_id: str
+    trials: int
+    failed: int
+    killed: int
+    summary_uris: dict[str, str]
+
+    def as_json(self) -> dict:
+        return self.__dict__.copy()
+
+
+def _absolute_uri(uri: str) -> str:
+    """Trials may start elsewhere (a Ray worker): a relative sqlite path would move."""
+    if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
+        return f"sqlite:///{Path(uri.removeprefix('sqlite:///')).resolve()}"
+    return uri
+
+
+class Sweep:
+    def __init__(
+        self,
+        preset: str,
+        words: list[str],
+        store: TrackingStore,
+        *,
+        executor: str = "local",
+        workers: int | None = None,
+        ray_address: str | None = None,
+        experiment: str | None = None,
+        reuse: bool | None = None,
+        fixed: list[str] | None = None,
+    ) -> None:
+        self.preset = preset
+        self.words = words
+        self.store = store
+        self.uri = _absolute_uri(store.uri)
+        axes = parse_grid(words)
+        for axis in axes:
+            parse_override(f"{axis.key}={axis.values[0]}")
+        # a word with one value is a fixed override of every trial, not a grid axis
+        self.fixed = [
+            *(fixed or []),
+            *(f"{a.key}={a.values[0]}" for a in axes if len(a.values) == 1),
+        ]
+        self.axes = [a for a in axes if len(a.values) > 1]
+        base = resolve_config(preset, self.fixed)  # the preset itself must be valid
+        self.cells = cells(self.axes)
+        pipeline = load_pipeline(base.pipeline)
+        offline = not any(isinstance(s, LoopBlock) for s in pipeline.steps)
+        self.reuse = offline if reuse is None else reuse
+        cores = os.cpu_count() or 1
+        self.workers = max(1, min(workers or cores, len(self.cells)))
+        self.threads = max(1, cores // self.workers)
+        if (
+            executor == "ray"
+            and self.uri.startswith("sqlite:")
+            and ray_address
+            not in (
+                None,
+                "local",
+            )
+        ):
+            raise UserError(
+                "--executor ray with a remote cluster needs an http:// tracking server that "
+                "every node reaches (--tracking-uri http://HOST:PORT); sqlite is local to this "
+                "machine"
+            )
+        self.executor = make_executor(executor, self.workers, self.threads, ray_address)
+        self.experiment_id = store.experiment_id(experiment or Path(preset).stem)
+        self.parent: RunLog | None = None
+        self.done: dict[int, TrialOutcome] = {}
+
+    # -- running ----------------------------------------------------------------------
+    def run(self) -> SweepResult:
+        from mbrl_cli.console import stderr
+        from mbrl_cli.pipeline.provenance import run_tags
+
+        base = resolve_config(self.preset, self.fixed)
+        tags = {**run_tags(base, Path(self.preset).stem), "mbrl.kind": "sweep",
+                "mbrl.sweep_grid": " ".join(self.words)}  # fmt: skip
+        self.parent = self.store.start_run(
+            self.experiment_id, f"sweep-{Path(self.preset).stem}", tags=tags
+        )
+        self.parent.set_tags({SWEEP_TAG: self.parent.run_id})
+        self.parent.log_params(
+            {
+                "sweep.grid": " ".join(self.words),
+                "sweep.fixed": " ".join(self.fixed),
+                "sweep.executor": self.executor.name,
+                "sweep.workers": self.workers,
+                "sweep.threads_per_trial": self.threads,
+                "sweep.trials": len(self.cells),
+                "sweep.reuse": self.reuse,
+            }  # fmt: skip
+        )
+        trials = []
+        for index, cell in enumerate(self.cells):
+            try:
+                resolve_config(self.preset, [*self.fixed, *cell.overrides])
+            except UserError as exc:
+                self._record(index, cell, FAILED, str(exc))
+                continue
+            trials.append(Trial(index, cell, self._args(index, cell), self.threads))
+        stderr.print(
+            f"sweep {self.parent.run_id}: {len(self.cells)} trials, {self.executor.name} "
+            f"executor, {self.workers} at a time x {self.threads} threads", highlight=False,
+        )  # fmt: skip
+        try:
+            if self.reuse and len(trials) > 1:  # the first fills the stage cache for the rest
+                self.executor.run(trials[:1], self._on_done)
+                trials = trials[1:]
+            self.executor.run(trials, self._on_done)
+        except KeyboardInterrupt:
+            self.executor.stop()
+            self._mark_unfinished_killed()
+            self.parent.finish(KILLED)
+            raise
+        finally:
+            self.executor.close()
+        return self._finish()
+
+    def _args(self, index: int, cell: Cell) -> tuple[str, ...]:
+        assert self.parent is not None
+        return (
+            "run", self.preset, *self.fixed, *cell.overrides, "--json",
+            "--tracking-uri", self.uri, "--experiment", self._experiment_name(),
+            "--run-name", f"trial-{index}", "--parent-run", self.parent.run_id,
+            "--tag", f"{SWEEP_TAG}={self.parent.run_id}", "--tag", f"{TRIAL_TAG}={index}",
+            "--tag", f"{CELL_TAG}={cell.group_label}",
+            "--reuse" if self.reuse else "--force",
+        )  # fmt: skip
+
+    def _experiment_name(self) -> str:
+        return self.store.client.get_experiment(self.experiment_id).name
+
+    def _trial_runs(self) -> dict[int, object]:
+        assert self.parent is not None
+        found = self.store.search(f"tags.`{SWEEP_TAG}` = '{self.parent.run_id}'",
+                                  [self.experiment_id])  # fmt: skip
+        return {int(r.data.tags[TRIAL_TAG]): r for r in found if TRIAL_TAG in r.data.tags}
+
+    def _on_done(self, outcome: TrialOutcome) -> None:
+        from mbrl_cli.console import stderr
+
+        self.done[outcome.trial.index] = outcome
+        cell = outcome.trial.cell
+        if outcome.returncode == 0:
+            stderr.print(f"trial {outcome.trial.index} done ({outcome.wall_s:.0f} s): "
+                         f"{' '.join(cell.overrides)}", highlight=False)  # fmt: skip
+            return
+        message = _last_error(outcome.stderr_tail)
+        stderr.print(f"[red]trial {outcome.trial.index} failed[/] (exit {outcome.returncode}): "
+                     f"{message}", highlight=False)  # fmt: skip
+        run = self._trial_runs().get(outcome.trial.index)
+        if run is None:  # it stopped before opening a run: record it here
+            status = KILLED if outcome.returncode == 130 else FAILED
+            self._record(outcome.trial.index, cell, status, message)
+
+    def _record(self, index: int, cell: Cell, status: str, message: str) -> None:
+        """A child run for a trial that never opened its own, holding what went wrong."""
+        assert self.parent is not None
+        run = self.store.start_run(
+            self.experiment_id, f"trial-{index}", parent=self.parent,
+            tags={SWEEP_TAG: self.parent.run_id, TRIAL_TAG: str(index),
+                  CELL_TAG: cell.group_label, "mbrl.kind": "pipeline",
+                  "mbrl.error": message[:4000]},
+        )  # fmt: skip
+        run.log_params({key: value for key, value in cell.values})
+        run.log_text(message + "\n", "error.txt")
+        run.finish(status)
+
+    def _mark_unfinished_killed(self) -> None:
+        runs = self._trial_runs()
+        for index, cell in enumerate(self.cells):
+            run = runs.get(index)
+            if run is None:
+                self._record(index, cell, KILLED, "the sweep was interrupted before this trial")
+            elif run.info.status == "RUNNING":
+                self.store.client.set_terminated(run.info.run_id, status=KILLED)
+
+    # -- summary ----------------------------------------------------------------------
+    def _finish(self) -> SweepResult:
+        assert self.parent is not None
+        runs = self._trial_runs()
+        results = [
+            summary.trial_result(runs[i], cell.group, cell.seed)
+            for i, cell in enumerate(self.cells)
+            if i in runs
+        ]
+        table = summary.summarize(results)
+        grid = " ".join(f"{a.key}={','.join(a.values)}" for a in self.axes)
+        title = f"sweep {self.parent.run_id[:8]} of {Path(self.preset).stem}: {grid}"
+        summary.print_table(title, table)
+        folder = self.parent.scratch_dir()
+        uris = {
+            "csv": self.parent.log_file(summary.write_csv(table, folder / "summary.csv")),
+            "png": self.parent.log_file(summary.plot(table, folder / "summary.png", title)),
+        }
+        failed = sum(r.status == FAILED for r in results)
+        killed = sum(r.status == KILLED for r in results)
+        self.parent.log_metrics({"sweep/trials_finished": float(len(results) - failed - killed),
+                                 "sweep/trials_failed": float(failed)}, 0)  # fmt: skip
+        self.parent.finish(FINISHED)
+        return SweepResult(self.parent.run_id, len(self.cells), failed, killed, uris)
+
+
+def _last_error(tail: str) -> str:
+    lines = [line.strip() for line in tail.strip().splitlines() if line.strip()]
+    errors = [line for line in lines if line.startswith("error:")]
+    return (errors[-1] if errors else lines[-1] if lines else "no output")[:1000]
