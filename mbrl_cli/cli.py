@@ -459,4 +459,8 @@ def config_schema() -> None:
 
 
 def main(argv: list[str] | None = None) -> Any:
+    import signal
+
+    # Ctrl-C must reach the runs (KILLED) even when a parent started us with SIGINT ignored.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     return app(args=argv if argv is not None else sys.argv[1:], prog_name="mbrl")

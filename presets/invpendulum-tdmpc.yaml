@@ -9,6 +9,8 @@ collect:
 loop:
   env_steps: 2000
 model:
+  tdmpc:
+    termination: true   # the pole falls: a continue head lets plans weigh that
   updates: 250
   discount: 0.99
 plan:

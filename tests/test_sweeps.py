@@ -139,7 +139,8 @@ def test_offline_sweep_reuses_one_fitted_model(cli, client) -> None:
     assert {f.data.tags.get(REUSED_TAG) for f in fits} - {None} == {fitted[0].info.run_id}
 
 
-def test_ctrl_c_stops_a_sweep_and_marks_unfinished_trials_killed(tracking_uri) -> None:
+def test_ctrl_c_stops_a_sweep_and_marks_unfinished_trials_killed(tmp_path: Path) -> None:
+    tracking_uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     longer = [w for w in TINY if not w.startswith("loop.env_steps")] + ["loop.env_steps=2000"]
     sweep = subprocess.Popen(
         [sys.executable, "-m", "mbrl_cli", "sweep", "quickstart", *longer,
