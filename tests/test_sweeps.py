@@ -134,9 +134,10 @@ def test_offline_sweep_reuses_one_fitted_model(cli, client) -> None:
             "and tags.`mbrl.stage` = 'fit-model'",
         )
         fits.append(fit)
-    fitted = [f for f in fits if REUSED_TAG not in f.data.tags]
-    assert len(fitted) == 1  # one fit; the three other trials took its model
-    assert {f.data.tags.get(REUSED_TAG) for f in fits} - {None} == {fitted[0].info.run_id}
+    # one model fitted (by the first trial, or earlier in this store) serves all four
+    sources = {f.data.tags.get(REUSED_TAG, f.info.run_id) for f in fits}
+    assert len(sources) == 1
+    assert sum(REUSED_TAG in f.data.tags for f in fits) >= 3
 
 
 def test_ctrl_c_stops_a_sweep_and_marks_unfinished_trials_killed(tmp_path: Path) -> None:
