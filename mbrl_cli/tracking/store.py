@@ -260,6 +260,8 @@ class TrackingStore:
     def reopen_run(self, run_id: str, name: str) -> RunLog:
         """A run to go on logging into (a resumed pipeline): RUNNING again."""
         self.client.update_run(run_id, status="RUNNING")
+        if "mbrl.error" in self.client.get_run(run_id).data.tags:  # a crash it recovers from
+            self.client.delete_tag(run_id, "mbrl.error")
         return RunLog(self, run_id, name)
 
     def metric_counts(self, run_id: str) -> dict[str, int]:
