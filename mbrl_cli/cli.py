@@ -358,11 +358,11 @@ def sweep(
     experiment: ExperimentOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Run the grid's cross product as child runs of one sweep run, then summarize each cell
-    (mean and bootstrap 95% interval over seeds); the summary CSV and PNG go on the sweep run.
+    """Run a grid of overrides as child runs of one sweep run, then summarize each cell.
 
-    Exit status: 0 when every trial finished, else the number that did not (at most 100).
-    Stages outside the loop are reused across trials by default in offline pipelines."""
+    Per cell: mean and bootstrap 95% interval over seeds; summary.csv and summary.png go on
+    the sweep run. Exit status: 0 when every trial finished, else the number that did not
+    (at most 100). Offline pipelines reuse stages across trials by default."""
     from mbrl_cli.sweep.orchestrate import Sweep
 
     def body(store: Any) -> Any:
@@ -387,8 +387,9 @@ def compare(
     ),
     tracking_uri: TrackingUriOpt = None,
 ) -> None:
-    """The sweep summary for given runs or sweeps: cells grouped by the config keys that
-    differ (seed aside), with a table of those differences."""
+    """Summarize runs or sweeps side by side, grouped by the config keys that differ.
+
+    The same per-cell table as a sweep's, plus compare.csv and compare.png in --out."""
     from mbrl_cli.sweep.compare import compare_runs
 
     paths = _with_store(tracking_uri, lambda store: compare_runs(store, ids, out))
@@ -401,7 +402,7 @@ def ui(
     port: Annotated[int, typer.Option(min=1, max=65535, help="Port on 127.0.0.1.")] = 5000,
     tracking_uri: TrackingUriOpt = None,
 ) -> None:
-    """Start the MLflow UI on the store (default runs/mlflow.db), on loopback; Ctrl-C stops it."""
+    """Start the MLflow UI on the store (default runs/mlflow.db), on 127.0.0.1."""
     import subprocess
 
     from mbrl_cli.tracking.store import default_tracking_uri
@@ -427,8 +428,10 @@ def ui(
 
 @app.command()
 def doctor(tracking_uri: TrackingUriOpt = None) -> None:
-    """Check the install: torch and its device, a MuJoCo 64x64 render (which GL backend),
-    gymnasium-robotics, a writable tracking store, two-run determinism. Exit 1 if any fails."""
+    """Check the install, with a fix for each failure (exit 1 if any fails).
+
+    torch and its device, a MuJoCo 64x64 render (which GL backend), gymnasium-robotics, a
+    writable tracking store, two-run determinism."""
     from mbrl_cli.console import checks_table
     from mbrl_cli.doctor import run_checks
 
