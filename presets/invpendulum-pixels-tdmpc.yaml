@@ -10,8 +10,6 @@ collect:
 loop:
   env_steps: 20000
 model:
-  tdmpc:
-    termination: true   # the pole falls: a continue head lets plans weigh that
   hidden: 256
   batch_size: 64
   updates: 250

@@ -9,8 +9,6 @@ collect:
 loop:
   env_steps: 2000
 model:
-  tdmpc:
-    termination: true   # the pole falls: a continue head lets plans weigh that
   updates: 250
   discount: 0.99
 plan:

@@ -78,12 +78,6 @@ class TDMPCModelConfig(Section):
     value_coef: float = Field(0.1, ge=0.0)
     entropy_coef: float = Field(1e-4, ge=0.0)
     tau: float = Field(0.01, gt=0.0, le=1.0, description="Target Q update rate.")
-    termination: bool = Field(
-        False,
-        description="Learn a continue head for tasks that end early (InvertedPendulum): the "
-        "planner then weighs each step by the chance the episode is still going.",
-    )
-    continue_coef: float = Field(1.0, ge=0.0)
 
 
 class RSSMModelConfig(Section):

@@ -62,9 +62,6 @@ class TDMPCModel(WorldModel):
         self.q = EnsembleMLP(tc.num_q, [latent + act, *hidden, 1])
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.register_buffer("q_scale", torch.ones(()))
-        self.has_continue = tc.termination
-        if tc.termination:  # predicted from the next latent, as the planner meets it
-            self.continue_head = mlp([latent, *hidden, 1], nn.SiLU, norm=True)
 
     # -- pieces ---------------------------------------------------------------------
     def _q_raw(self, z: Tensor, a: Tensor, net: nn.Module | None = None) -> Tensor:
@@ -94,11 +91,6 @@ class TDMPCModel(WorldModel):
     def policy_prior(self, latent: Tensor, *, sample: bool = True) -> Tensor:
         return self._pi(latent, sample)[0]
 
-    def continue_prob(self, latent: Tensor) -> Tensor:
-        if not self.has_continue:
-            return torch.ones(latent.shape[0], device=latent.device)
-        return torch.sigmoid(self.continue_head(latent)[:, 0])
-
     # -- learning -------------------------------------------------------------------
     def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         tc, gamma = self.cfg.tdmpc, self.cfg.discount
@@ -115,7 +107,7 @@ class TDMPCModel(WorldModel):
             v_next = q_next[pick].min(0).values.unflatten(0, (obs.shape[0], horizon))
             td_target = rewards + gamma * not_done * v_next
         z = self.initial_latent(obs[:, 0])
-        zs, consistency, reward_loss, value_loss, continue_loss = [z], 0.0, 0.0, 0.0, 0.0
+        zs, consistency, reward_loss, value_loss = [z], 0.0, 0.0, 0.0
         for t in range(horizon):
             weight = tc.rho**t
             q_t = self._q_raw(z, actions[:, t])
@@ -125,11 +117,6 @@ class TDMPCModel(WorldModel):
             z = self.dynamics(x)
             consistency = consistency + weight * ((z - targets_z[:, t]) ** 2).mean()
             reward_loss = reward_loss + weight * ((r_raw - symlog(rewards[:, t])) ** 2).mean()
-            if self.has_continue:
-                logits = self.continue_head(z)[:, 0]
-                continue_loss = continue_loss + weight * F.binary_cross_entropy_with_logits(
-                    logits, not_done[:, t]
-                )
             zs.append(z)
         # Policy prior: maximize Q (scaled by its running range) plus entropy, on detached
         # latents, through detached Q weights so only pi learns from this term.
@@ -144,7 +131,6 @@ class TDMPCModel(WorldModel):
             tc.consistency_coef * consistency
             + tc.reward_coef * reward_loss
             + tc.value_coef * value_loss
-            + tc.continue_coef * continue_loss
             + pi_loss
         ) / horizon
         spread = targets_z.var(0).mean().clamp_min(1e-8)
@@ -156,7 +142,6 @@ class TDMPCModel(WorldModel):
             "reward_loss": reward_loss.item() / horizon,
             "value_loss": value_loss.item() / horizon,
             "pi_loss": pi_loss.item(),
-            **({"continue_loss": float(continue_loss) / horizon} if self.has_continue else {}),
         }
 
     @torch.no_grad()
