@@ -91,7 +91,7 @@ def check_store(tracking_uri: str | None) -> Check:
         run = store.start_run(store.experiment_id("mbrl-doctor"), "doctor")
         run.log_metrics({"doctor/ok": 1.0}, 0)
         run.finish()
-        store.client.delete_run(run.run_id)
+        store.delete_run(run.run_id)
     except Exception as exc:
         where = store.uri if store else tracking_uri or "runs/mlflow.db"
         fix = "make runs/ writable, or pass --tracking-uri / MLFLOW_TRACKING_URI"

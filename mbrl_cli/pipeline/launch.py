@@ -109,7 +109,7 @@ def read_record(store: TrackingStore, run_id: str) -> Record:
         path = Path(folder) / "config.yaml"
         path.write_text(text)
         config = resolve_config(str(path), [])
-    experiment = store.client.get_experiment(run.info.experiment_id).name
+    experiment = store.experiment_name(run.info.experiment_id)
     inputs = {k.removeprefix(INPUT_TAG_PREFIX): v for k, v in tags.items()
               if k.startswith(INPUT_TAG_PREFIX)}  # fmt: skip
     launch = Launch(

@@ -159,7 +159,7 @@ class Sweep:
         )  # fmt: skip
 
     def _experiment_name(self) -> str:
-        return self.store.client.get_experiment(self.experiment_id).name
+        return self.store.experiment_name(self.experiment_id)
 
     def _trial_runs(self) -> dict[int, object]:
         assert self.parent is not None
@@ -204,7 +204,7 @@ class Sweep:
             if run is None:
                 self._record(index, cell, KILLED, "the sweep was interrupted before this trial")
             elif run.info.status == "RUNNING":
-                self.store.client.set_terminated(run.info.run_id, status=KILLED)
+                self.store.set_status(run.info.run_id, KILLED)
 
     # -- summary ----------------------------------------------------------------------
     def _finish(self) -> SweepResult:

@@ -248,6 +248,16 @@ class TrackingStore:
     def run_status(self, run_id: str) -> str:
         return self.client.get_run(run_id).info.status
 
+    def experiment_name(self, experiment_id: str) -> str:
+        return self.client.get_experiment(experiment_id).name
+
+    def set_status(self, run_id: str, status: str) -> None:
+        """Ends a run another process left open (a sweep trial it interrupted)."""
+        self.client.set_terminated(run_id, status=status)
+
+    def delete_run(self, run_id: str) -> None:
+        self.client.delete_run(run_id)
+
     def get_run(self, run_id: str) -> Any:
         """The MLflow run, or a UserError naming the id when the store has none."""
         from mlflow.exceptions import MlflowException
