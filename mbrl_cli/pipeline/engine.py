@@ -250,19 +250,12 @@ class Runner:
     # -- stage cache ----------------------------------------------------------------
     def _cache_key(self, step: StageStep) -> str | None:
         stage = STAGES[step.stage]
-        keys = {
-            n: self.state.artifact_keys.get(n) for n in stage.inputs if n in self.state.artifacts
-        }
-        if any(k is None for k in keys.values()):
+        given = [n for n in stage.inputs if n in self.state.artifacts]
+        keys = {n: k for n in given if (k := self.state.artifact_keys.get(n)) is not None}
+        if len(keys) < len(given):  # an input no key vouches for (made in the loop)
             return None
-        return cache.stage_key(
-            self.config,
-            step.stage,
-            dict(step.args),
-            stage.reads(self.config),
-            keys,  # type: ignore[arg-type]  (no None left)
-            self.state,
-        )
+        reads = stage.reads(self.config)
+        return cache.stage_key(self.config, step.stage, dict(step.args), reads, keys, self.state)
 
     def _find_cached(self, key: str) -> Any | None:
         hits = self.store.search(
