@@ -9,6 +9,8 @@ collect:
 loop:
   env_steps: 2000
 model:
+  tdmpc:
+    tau: 0.01            # the rate its README figures were measured with
   updates: 250
   discount: 0.99
 plan:

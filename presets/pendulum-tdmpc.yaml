@@ -23,6 +23,7 @@ model:
   tdmpc:
     horizon: 3
     num_q: 5
+    tau: 0.005             # slower target Q: with 0.01 two seeds of three fell back after -200
 plan:
   method: mppi
   horizon: 5
