@@ -139,8 +139,9 @@ def write_checkpoint(
         os.fsync(handle.fileno())
     os.replace(pointer, root / LATEST)
     _fsync_dir(root)
-    for old in root.glob("ckpt-*"):  # keep the newest two: the new one and its predecessor
-        if old.name < name and (previous is None or old.name < previous.name):
+    keep = {name, previous.name if previous else name}  # the new one and its predecessor
+    for old in root.glob("ckpt-*"):
+        if old.name not in keep:
             shutil.rmtree(old, ignore_errors=True)
     return final
 

@@ -71,7 +71,7 @@ class Sweep:
             *(f"{a.key}={a.values[0]}" for a in axes if len(a.values) == 1),
         ]
         self.axes = [a for a in axes if len(a.values) > 1]
-        base = resolve_config(preset, self.fixed)  # the preset itself must be valid
+        self.base = base = resolve_config(preset, self.fixed)  # the preset must be valid
         self.cells = cells(self.axes)
         pipeline = load_pipeline(base.pipeline)
         offline = not any(isinstance(s, LoopBlock) for s in pipeline.steps)
@@ -103,8 +103,7 @@ class Sweep:
         from mbrl_cli.console import stderr
         from mbrl_cli.pipeline.provenance import run_tags
 
-        base = resolve_config(self.preset, self.fixed)
-        tags = {**run_tags(base, Path(self.preset).stem), "mbrl.kind": "sweep",
+        tags = {**run_tags(self.base, Path(self.preset).stem), "mbrl.kind": "sweep",
                 "mbrl.sweep_grid": " ".join(self.words)}  # fmt: skip
         self.parent = self.store.start_run(
             self.experiment_id, f"sweep-{Path(self.preset).stem}", tags=tags
