@@ -26,11 +26,11 @@ model:
     tau: 0.005             # slower target Q: with 0.01 two seeds of three fell back after -200
 plan:
   method: mppi
-  horizon: 5
+  horizon: 10              # the value is young for the first few hundred steps: look further
   use_value: true
-  iterations: 4            # TD-MPC2 uses 6 x 512; this CPU preset plans at ~33 ms per action
-  samples: 256
-  elites: 32
+  iterations: 4            # TD-MPC2 uses 6 x 512 over H=3; this CPU preset spends the
+  samples: 128             # same model calls on 128 longer plans (~56 ms/action at 1 thread)
+  elites: 16
   policy_samples: 24
   temperature: 0.5
   discount: 0.98

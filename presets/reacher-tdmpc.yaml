@@ -14,7 +14,9 @@ model:
   updates: 500
   discount: 0.95
 plan:
-  horizon: 5
+  horizon: 5               # measured: horizon 10 x 128 plans did no better by 1,500 steps
+  samples: 256
+  elites: 32
   discount: 0.95
 evaluate:
   episodes: 5
