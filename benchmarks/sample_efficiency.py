@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import statistics
 import subprocess
 import sys
@@ -29,9 +30,30 @@ def steps_to_target(history: list[tuple[int, float]], target: float) -> int | No
     return next((step for step, value in sorted(history) if value >= target), None)
 
 
+def _run_child(command: list[str]) -> subprocess.CompletedProcess:
+    """One `mbrl run`. A SIGTERM to the benchmark reaches the run as SIGINT (it marks its
+    MLflow runs KILLED and exits) and then stops the benchmark, instead of leaving the run
+    going on as an orphan that shares the cores with whatever starts next."""
+    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stopped = []
+
+    def pass_on(signum: int, frame: object) -> None:
+        stopped.append(signum)
+        child.send_signal(signal.SIGINT)
+
+    previous = signal.signal(signal.SIGTERM, pass_on)
+    try:
+        out, err = child.communicate()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if stopped:
+        sys.exit(128 + signal.SIGTERM)
+    return subprocess.CompletedProcess(command, child.returncode, out, err)
+
+
 def run_preset(preset: str, seed: int, overrides: list[str], uri: str, metric: str) -> dict:
     started = time.perf_counter()
-    done = subprocess.run(
+    done = _run_child(
         [
             sys.executable,
             "-m",
@@ -45,9 +67,7 @@ def run_preset(preset: str, seed: int, overrides: list[str], uri: str, metric: s
             uri,
             "--experiment",
             f"bench-{preset}",
-        ],  # fmt: skip
-        capture_output=True,
-        text=True,
+        ]  # fmt: skip
     )
     wall = time.perf_counter() - started
     if done.returncode != 0:
