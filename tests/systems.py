@@ -69,3 +69,38 @@ class KnownModel(WorldModel):
 
     def loss(self, batch):
         return self._anchor * 0.0, {}
+
+
+def walled_spec() -> EnvSpec:
+    return EnvSpec("walled", "state", (1,), "float32", 1, 1, 0, 1, 100)
+
+
+def walled_episodes(count: int, seed: int = 0, steps: int = 100) -> Episodes:
+    """x' = x + 0.3 u from |x| < 0.5; the episode ends (reward 0) once |x| > 1, else
+    reward 1: InvertedPendulum's shape on one number."""
+    rng = np.random.default_rng(seed)
+    episodes = Episodes()
+    for _ in range(count):
+        x = rng.uniform(-0.5, 0.5, size=1)
+        xs, us, rs, ends = [x], [], [], []
+        for _ in range(steps):
+            u = rng.uniform(-1, 1, size=1)
+            x = x + 0.3 * u
+            ended = bool(abs(x[0]) > 1.0)
+            xs.append(x)
+            us.append(u)
+            rs.append(0.0 if ended else 1.0)
+            ends.append(ended)
+            if ended:
+                break
+        n = len(us)
+        episodes.add(
+            {
+                "observations": np.array(xs, dtype=np.float32),
+                "actions": np.array(us, dtype=np.float32),
+                "rewards": np.array(rs, dtype=np.float32),
+                "terminated": np.array(ends, dtype=bool),
+                "truncated": np.eye(1, n, n - 1, dtype=bool)[0] & ~np.array(ends, dtype=bool),
+            }
+        )
+    return episodes

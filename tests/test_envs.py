@@ -37,6 +37,24 @@ def test_fetchreach_goal_is_flattened_and_success_reported() -> None:
         assert info["achieved"].shape == (3,)
 
 
+def test_fetchreach_goal_reward_matches_the_rewards_the_task_gave() -> None:
+    """Relabeling scores new goals with `goal_reward`: it must agree with real steps."""
+    rng = np.random.default_rng(0)
+    with make_env(EnvConfig(id="FetchReach-v4")) as env:
+        _, info = env.reset(seed=0)
+        achieved, rewards = [], []
+        for _ in range(20):
+            _, reward, _, _, info = env.step(rng.uniform(-1, 1, 4))
+            achieved.append(info["achieved"])
+            rewards.append(reward)
+        goal = info["goal"]
+        np.testing.assert_array_equal(env.goal_reward(np.stack(achieved), goal), rewards)
+        # a goal where the gripper is is reached; one 10 cm away is not (threshold 5 cm)
+        here = achieved[-1]
+        assert env.goal_reward(here, here) == 0.0
+        assert env.goal_reward(here, here + np.array([0.1, 0.0, 0.0])) == -1.0
+
+
 def test_pixel_frames_are_64x64x3_uint8_with_state_kept() -> None:
     cfg = EnvConfig(id="InvertedPendulum-v5", obs="pixels")
     spec = describe_env(cfg)

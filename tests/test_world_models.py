@@ -16,7 +16,7 @@ from mbrl_cli.policies import RandomPolicy
 from mbrl_cli.stages.dream import open_loop_errors
 from mbrl_cli.stages.rollout import collect_steps
 from tests.conftest import TINY
-from tests.systems import linear_episodes, linear_spec
+from tests.systems import linear_episodes, linear_spec, walled_episodes, walled_spec
 
 CPU = torch.device("cpu")
 
@@ -102,6 +102,32 @@ def test_tdmpc_consistency_loss_falls(pendulum_data) -> None:
     # Relative to the spread of the latents (which grows as reward and value shape them),
     # the dynamics' prediction error keeps falling.
     assert after["consistency_relative"] < 0.25 * before["consistency_relative"]
+
+
+def test_end_windows_are_oversampled() -> None:
+    episodes = walled_episodes(40)
+    sampler = SequenceSampler(episodes, 3, CPU, end_fraction=0.25)
+    batch = sampler.sample(4000, np.random.default_rng(0))
+    share = batch["terminated"][:, -1].float().mean().item()
+    plain = SequenceSampler(episodes, 3, CPU).sample(4000, np.random.default_rng(0))
+    base = plain["terminated"][:, -1].float().mean().item()
+    assert base < 0.2 and share == pytest.approx(0.25 + 0.75 * base, abs=0.03)
+
+
+def test_episodic_tdmpc_learns_where_a_known_system_ends() -> None:
+    """Imagined steps that cross a wall at |x| = 1 end; steps that stay inside go on."""
+    cfg = ModelConfig(kind="tdmpc", hidden=64, latent_dim=16, updates=600, tdmpc={"episodic": True})
+    checkpoint = _fit(cfg, walled_spec(), walled_episodes(200))
+    model = checkpoint.model.eval()
+    xs = torch.tensor([[-1.0], [1.0], [0.0], [0.0], [0.5], [-0.5]])
+    push = torch.tensor([[-1.0], [1.0], [1.0], [-1.0], [-1.0], [1.0]])  # out, out, then in
+    with torch.no_grad():
+        z, _ = model.imagine_step(model.initial_latent(xs), push)
+        alive = model.continue_prob(z).numpy()
+    assert (alive[:2] < 0.2).all() and (alive[2:] > 0.9).all(), alive
+    assert not ModelCheckpoint.fresh(
+        ModelConfig(kind="tdmpc"), walled_spec(), CPU
+    ).model.has_continue
 
 
 def test_rssm_learns_to_reconstruct_pixels() -> None:

@@ -78,6 +78,18 @@ class TDMPCModelConfig(Section):
     value_coef: float = Field(0.1, ge=0.0)
     entropy_coef: float = Field(1e-4, ge=0.0)
     tau: float = Field(0.01, gt=0.0, le=1.0, description="Target Q update rate.")
+    episodic: bool = Field(
+        False,
+        description="Learn where episodes end (a termination head, as TD-MPC2's episodic "
+        "mode): plans and their end value stop counting past a predicted end.",
+    )
+    end_fraction: float = Field(
+        0.1,
+        ge=0.0,
+        lt=1.0,
+        description="episodic: share of each batch drawn from windows ending in a termination "
+        "(one per episode, so rare once episodes are long).",
+    )
 
 
 class RSSMModelConfig(Section):
@@ -104,6 +116,13 @@ class ModelConfig(Section):
     grad_clip: float = Field(20.0, gt=0.0)
     val_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="Held-out episodes.")
     discount: float = Field(0.99, gt=0.0, le=1.0)
+    goal_relabel: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Goal tasks: fraction of training windows given a goal reached later "
+        "in their episode, rewards recomputed by the task (hindsight relabeling).",
+    )
     mlp: MlpModelConfig = MlpModelConfig()
     tdmpc: TDMPCModelConfig = TDMPCModelConfig()
     rssm: RSSMModelConfig = RSSMModelConfig()

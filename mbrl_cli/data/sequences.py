@@ -6,6 +6,7 @@ import numpy as np
 import torch
 
 from mbrl_cli.data.episodes import Episodes
+from mbrl_cli.data.relabel import GoalRelabeler
 from mbrl_cli.errors import UserError
 
 
@@ -17,11 +18,22 @@ class SequenceSampler:
     """
 
     def __init__(
-        self, episodes: Episodes, length: int, device: torch.device, *, shorten: bool = False
+        self,
+        episodes: Episodes,
+        length: int,
+        device: torch.device,
+        *,
+        shorten: bool = False,
+        relabel: GoalRelabeler | None = None,
+        end_fraction: float = 0.0,
     ) -> None:
         """With `shorten`, windows shrink to the longest episode when none is long enough
-        (early random data on tasks that end fast, such as InvertedPendulum)."""
+        (early random data on tasks that end fast, such as InvertedPendulum). With
+        `relabel`, sampled windows (not `batch` calls without an rng) get hindsight goals.
+        `end_fraction` of each sampled batch comes from windows that end in a termination."""
         self.device = device
+        self.relabel = relabel
+        self.end_fraction = end_fraction
         self.flat = episodes.flat()
         lengths = self.flat["episode_lengths"]
         if shorten:
@@ -29,22 +41,30 @@ class SequenceSampler:
         self.length = length
         obs_offsets = np.concatenate([[0], np.cumsum(lengths + 1)[:-1]])
         trans_offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-        obs_starts, trans_starts = [], []
+        obs_starts, trans_starts, episode_last = [], [], []
         for steps, o, t in zip(lengths, obs_offsets, trans_offsets, strict=True):
             if steps >= length:
                 starts = np.arange(steps - length + 1)
                 obs_starts.append(o + starts)
                 trans_starts.append(t + starts)
+                episode_last.append(np.full(len(starts), o + steps))
         if not obs_starts:
             raise UserError(f"no episode has {length} transitions, the model's sequence length")
         self.obs_starts = np.concatenate(obs_starts)
         self.trans_starts = np.concatenate(trans_starts)
+        self.episode_last = np.concatenate(episode_last)
+        last_transition = self.trans_starts + self.length - 1
+        self.end_windows = np.flatnonzero(self.flat["terminated"][last_transition])
+        if relabel is not None and "achieved" not in self.flat:
+            raise UserError("goal relabeling needs episodes that record achieved goals")
 
     @property
     def num_windows(self) -> int:
         return len(self.obs_starts)
 
-    def batch(self, index: np.ndarray) -> dict[str, torch.Tensor]:
+    def batch(
+        self, index: np.ndarray, rng: np.random.Generator | None = None
+    ) -> dict[str, torch.Tensor]:
         obs_idx = self.obs_starts[index][:, None] + np.arange(self.length + 1)
         trans_idx = self.trans_starts[index][:, None] + np.arange(self.length)
         out = {
@@ -55,10 +75,16 @@ class SequenceSampler:
         }
         if "states" in self.flat:
             out["states"] = self.flat["states"][obs_idx]
+        if self.relabel is not None and rng is not None:
+            self.relabel.apply(out, self.flat["achieved"], obs_idx, self.episode_last[index], rng)
         return {k: torch.as_tensor(v, device=self.device) for k, v in out.items()}
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-        return self.batch(rng.integers(self.num_windows, size=batch_size))
+        index = rng.integers(self.num_windows, size=batch_size)
+        if self.end_fraction > 0 and len(self.end_windows):
+            ends = int(round(self.end_fraction * batch_size))
+            index[:ends] = self.end_windows[rng.integers(len(self.end_windows), size=ends)]
+        return self.batch(index, rng)
 
 
 def split_episodes(

@@ -5,6 +5,7 @@ from mbrl_cli.envs.factory import (
     MbrlEnv,
     describe_env,
     effector_positions,
+    goal_reward_function,
     has_effector_positions,
     make_env,
 )
@@ -14,6 +15,7 @@ __all__ = [
     "MbrlEnv",
     "describe_env",
     "effector_positions",
+    "goal_reward_function",
     "has_effector_positions",
     "make_env",
 ]

@@ -8,7 +8,9 @@ simulator steps an action took (action repeat included), which is what budgets c
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -138,6 +140,17 @@ class MbrlEnv:
         out["env_steps"] = steps
         return obs, total_reward, bool(terminated), bool(truncated), out
 
+    def goal_reward(self, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The task's own reward for reaching `goal` when at `achieved` ([..., G] each,
+        broadcast): what goal relabeling needs to score goals the episode never had."""
+        if not self._goal_keys:
+            raise ValueError(f"{self.cfg.id} has no goals")
+        achieved, goal = np.broadcast_arrays(
+            np.asarray(achieved, np.float64), np.asarray(goal, np.float64)
+        )
+        reward = self._env.unwrapped.compute_reward(achieved, goal, None)
+        return np.asarray(reward, dtype=np.float32)
+
     def render_frame(self) -> np.ndarray:
         """A frame for videos (the observation itself for pixel tasks)."""
         return self._frame()
@@ -170,6 +183,12 @@ class MbrlEnv:
 
 def make_env(cfg: EnvConfig, *, render_video: bool = False) -> MbrlEnv:
     return MbrlEnv(cfg, render_video=render_video)
+
+
+@functools.lru_cache(maxsize=4)
+def goal_reward_function(cfg: EnvConfig) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """`MbrlEnv.goal_reward` of one task, its env built once per process (fits call it often)."""
+    return make_env(cfg).goal_reward
 
 
 def describe_env(cfg: EnvConfig) -> EnvSpec:

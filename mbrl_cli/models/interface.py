@@ -23,6 +23,7 @@ class WorldModel(nn.Module, ABC):
     has_policy_prior: bool = False
     has_decoder: bool = False
     has_continue: bool = False  # whether continue_prob is learned (else always 1)
+    end_fraction: float = 0.0  # share of training windows that should end in a termination
 
     # -- perception -----------------------------------------------------------------
     @abstractmethod

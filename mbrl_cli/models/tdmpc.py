@@ -6,7 +6,9 @@ a tanh-Gaussian policy prior pi(z). Losses over H steps, weighted rho^t: latent
 consistency with the encoder of the real next observation, reward regression, TD
 targets for Q, and a policy that maximizes Q with an entropy bonus. Reward and Q heads
 regress in symlog space (as TD-MPC2's two-hot heads do, without the bins), so returns of
-hundreds are learned as fast as rewards of one. (SiLU stands in for
+hundreds are learned as fast as rewards of one. With `episodic`, a termination head
+T(z') learns where episodes end (binary cross-entropy, end windows oversampled): plans
+count rewards and the end value only while the episode is predicted to go on. (SiLU stands in for
 TD-MPC2's Mish: the same shape at a sixth of the CPU cost, which planning pays often.)
 """
 
@@ -30,6 +32,8 @@ from mbrl_cli.models.layers import (
     symexp,
     symlog,
 )
+
+TERMINATION_COEF = 1.0  # TD-MPC2's weight of the termination loss
 
 
 class TDMPCModel(WorldModel):
@@ -62,6 +66,11 @@ class TDMPCModel(WorldModel):
         self.q = EnsembleMLP(tc.num_q, [latent + act, *hidden, 1])
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.register_buffer("q_scale", torch.ones(()))
+        self.has_continue = tc.episodic
+        self.end_fraction = tc.end_fraction if tc.episodic else 0.0
+        self.termination_head = (
+            mlp([latent, *hidden, 1], nn.SiLU, norm=True) if tc.episodic else None
+        )
 
     # -- pieces ---------------------------------------------------------------------
     def _q_raw(self, z: Tensor, a: Tensor, net: nn.Module | None = None) -> Tensor:
@@ -83,6 +92,11 @@ class TDMPCModel(WorldModel):
     def imagine_step(self, latent: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
         x = torch.cat([latent, action], dim=-1)
         return self.dynamics(x), symexp(self.reward_head(x)[:, 0])
+
+    def continue_prob(self, latent: Tensor) -> Tensor:
+        if self.termination_head is None:
+            return super().continue_prob(latent)
+        return torch.sigmoid(-self.termination_head(latent)[:, 0])
 
     def value(self, latent: Tensor) -> Tensor:
         action, _ = self._pi(latent, sample=False)
@@ -107,7 +121,7 @@ class TDMPCModel(WorldModel):
             v_next = q_next[pick].min(0).values.unflatten(0, (obs.shape[0], horizon))
             td_target = rewards + gamma * not_done * v_next
         z = self.initial_latent(obs[:, 0])
-        zs, consistency, reward_loss, value_loss = [z], 0.0, 0.0, 0.0
+        zs, consistency, reward_loss, value_loss, end_loss = [z], 0.0, 0.0, 0.0, 0.0
         for t in range(horizon):
             weight = tc.rho**t
             q_t = self._q_raw(z, actions[:, t])
@@ -117,6 +131,10 @@ class TDMPCModel(WorldModel):
             z = self.dynamics(x)
             consistency = consistency + weight * ((z - targets_z[:, t]) ** 2).mean()
             reward_loss = reward_loss + weight * ((r_raw - symlog(rewards[:, t])) ** 2).mean()
+            if self.termination_head is not None:
+                end_logit = self.termination_head(z)[:, 0]
+                ended = batch["terminated"][:, t].float()
+                end_loss = end_loss + F.binary_cross_entropy_with_logits(end_logit, ended)
             zs.append(z)
         # Policy prior: maximize Q (scaled by its running range) plus entropy, on detached
         # latents, through detached Q weights so only pi learns from this term.
@@ -131,10 +149,13 @@ class TDMPCModel(WorldModel):
             tc.consistency_coef * consistency
             + tc.reward_coef * reward_loss
             + tc.value_coef * value_loss
+            + TERMINATION_COEF * end_loss
             + pi_loss
         ) / horizon
         spread = targets_z.var(0).mean().clamp_min(1e-8)
+        parts = {"termination_loss": end_loss.item() / horizon} if self.termination_head else {}
         return total, {
+            **parts,
             "consistency_loss": consistency.item() / horizon,
             # The same error relative to how spread out the latents are: a raw error can
             # shrink by collapsing every latent onto one point.

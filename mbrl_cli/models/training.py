@@ -18,6 +18,7 @@ import torch
 
 from mbrl_cli.config.schema import ModelConfig
 from mbrl_cli.data import Episodes
+from mbrl_cli.data.relabel import GoalRelabeler
 from mbrl_cli.data.sequences import SequenceSampler, split_episodes
 from mbrl_cli.errors import NonFiniteLossError
 from mbrl_cli.models.interface import WorldModel
@@ -79,11 +80,25 @@ class ModelTrainer:
                 losses.append(self.model.loss(batch)[0].item())
         return float(np.mean(losses))
 
-    def fit(self, episodes: Episodes, rng: np.random.Generator, sink: MetricsSink) -> FitReport:
+    def fit(
+        self,
+        episodes: Episodes,
+        rng: np.random.Generator,
+        sink: MetricsSink,
+        relabel: GoalRelabeler | None = None,
+    ) -> FitReport:
+        """`relabel` gives training windows hindsight goals; validation keeps the real ones."""
         device = self.model.device
         train, val = split_episodes(episodes, self.cfg.val_fraction, rng)
         length = self.model.sequence_length
-        train_s = SequenceSampler(train, length, device, shorten=True)
+        train_s = SequenceSampler(
+            train,
+            length,
+            device,
+            shorten=True,
+            relabel=relabel,
+            end_fraction=self.model.end_fraction,
+        )
         val_s = SequenceSampler(val, train_s.length, device, shorten=True)
         started = time.perf_counter()
         if isinstance(self.model, StateDynamicsModel):
@@ -121,7 +136,8 @@ class ModelTrainer:
             order = rng.permutation(train_s.num_windows)
             epoch_losses = []
             for start in range(0, len(order), self.cfg.batch_size):
-                loss, parts = self._step(train_s.batch(order[start : start + self.cfg.batch_size]))
+                batch = train_s.batch(order[start : start + self.cfg.batch_size], rng)
+                loss, parts = self._step(batch)
                 epoch_losses.append(loss)
                 updates += 1
             val_loss = self._validate(val_s, rng)

@@ -39,6 +39,7 @@ def _given_inputs(config: RunConfig, cli_inputs: dict[str, str] | None) -> dict[
 
 def build_runner(launch: Launch, store: TrackingStore):
     """Checks everything that can be wrong before a run opens, then builds the Runner."""
+    from mbrl_cli.data.relabel import check_goal_relabel
     from mbrl_cli.device import resolve_device
     from mbrl_cli.envs import describe_env
     from mbrl_cli.envs.gl import INSTALL_HINT, configure_rendering_backend
@@ -55,6 +56,12 @@ def build_runner(launch: Launch, store: TrackingStore):
     given = _given_inputs(config, launch.inputs)
     check_acting(config, pipeline.stage_names() if pipeline else [launch.stage], given)
     spec = describe_env(config.env)
+    check_goal_relabel(
+        config.model.goal_relabel,
+        goal_task=spec.is_goal_task,
+        pixels=spec.is_pixels,
+        repeat=config.env.action_repeat,
+    )
     device = resolve_device(config.device)
     paths = {name: store.fetch_artifact(uri) for name, uri in given.items()}
     loaded = {name: load_artifact(name, path, device) for name, path in paths.items()}

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from mbrl_cli.data.relabel import GoalRelabeler
 from mbrl_cli.data.sequences import SequenceSampler
+from mbrl_cli.envs import goal_reward_function
 from mbrl_cli.errors import UserError
 from mbrl_cli.models.checkpoint import ModelCheckpoint
 from mbrl_cli.models.state_mlp import StateDynamicsModel
@@ -40,8 +42,15 @@ def fit_model(ctx: StageContext) -> None:
     """Fit the world model to real episodes (continuing from --model when given)."""
     dataset = ctx.state.artifacts["dataset"]
     checkpoint = model_for(ctx)
+    relabel = None
+    if ctx.config.model.goal_relabel > 0:
+        reward = goal_reward_function(ctx.config.env)
+        relabel = GoalRelabeler(ctx.config.model.goal_relabel, ctx.spec.goal_dim, reward)
     report = checkpoint.trainer.fit(
-        dataset, ctx.state.rng, lambda values, update: ctx.log.metrics(values, step=update)
+        dataset,
+        ctx.state.rng,
+        lambda values, update: ctx.log.metrics(values, step=update),
+        relabel,
     )
     metrics = {
         "model/train_loss": report.train_loss,
