@@ -1,25 +1,32 @@
 """Real env steps a preset needs to reach its target, per seed; prints one JSON object.
 
     python benchmarks/sample_efficiency.py --preset pendulum-pets --seeds 0,1,2 [--vs-sac]
-        [--target -200] [--override key=value ...] [--tracking-uri URI]
+        [--target -200] [--override key=value ...] [--tracking-uri URI] [--jobs 2]
 
 Each seed is a separate `mbrl run` (a fresh process). Evaluation is the preset's own:
 the mean return of `evaluate.episodes` episodes at fixed seeds, after each loop pass.
 With --vs-sac (needs `pip install -e .[sac]`), stable-baselines3 SAC with default
 settings runs on the same task and seeds, evaluated every 1,000 steps on 5 episodes,
-and the ratio of the medians is printed.
+and the ratio of the medians is printed. `--jobs 2` runs two at a time (preset seeds and
+SAC seeds alike), each pinned to half the cores with as many threads.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import signal
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 from mlflow.tracking import MlflowClient
 
@@ -30,61 +37,120 @@ def steps_to_target(history: list[tuple[int, float]], target: float) -> int | No
     return next((step for step, value in sorted(history) if value >= target), None)
 
 
-def _run_child(command: list[str]) -> subprocess.CompletedProcess:
-    """One `mbrl run`. A SIGTERM to the benchmark reaches the run as SIGINT (it marks its
-    MLflow runs KILLED and exits) and then stops the benchmark, instead of leaving the run
-    going on as an orphan that shares the cores with whatever starts next."""
-    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    stopped = []
+@dataclass
+class Job:
+    """One child process: a preset's `mbrl run` or a SAC run, and how to read its output."""
+
+    command: list[str]
+    read: Callable[[subprocess.CompletedProcess, float], dict]  # (finished child, wall s)
+
+
+def _core_groups(jobs: int) -> list[set[int]]:
+    """This process's cores dealt out to `jobs` concurrent children."""
+    cores = sorted(os.sched_getaffinity(0))
+    jobs = max(1, min(jobs, len(cores)))
+    return [set(cores[i::jobs]) for i in range(jobs)]
+
+
+def run_jobs(jobs: list[Job], parallel: int) -> list[dict]:
+    """Runs the jobs, `parallel` at a time, each pinned to its own cores with as many
+    threads (so concurrent runs do not slow each other down by oversubscription).
+
+    A SIGTERM to the benchmark reaches every running child as SIGINT (an `mbrl run` marks
+    its MLflow runs KILLED and exits) and then stops the benchmark, instead of leaving
+    children going on as orphans that share the cores with whatever starts next."""
+    groups = _core_groups(parallel) if parallel > 1 else [None]
+    free = list(range(len(groups)))
+    pending = list(enumerate(jobs))
+    running: dict[subprocess.Popen, tuple[int, int, float, IO[str], IO[str]]] = {}
+    results: list[dict] = [{} for _ in jobs]
+    stopped: list[int] = []
 
     def pass_on(signum: int, frame: object) -> None:
         stopped.append(signum)
-        child.send_signal(signal.SIGINT)
+        for child in running:
+            child.send_signal(signal.SIGINT)
 
     previous = signal.signal(signal.SIGTERM, pass_on)
     try:
-        out, err = child.communicate()
+        with contextlib.ExitStack() as files:  # the children's captured output
+            while running or (pending and not stopped):
+                while pending and free and not stopped:
+                    index, job = pending.pop(0)
+                    slot = free.pop(0)
+                    cores = groups[slot]
+                    env = dict(os.environ)
+                    if cores is not None:
+                        env.update(OMP_NUM_THREADS=str(len(cores)), MKL_NUM_THREADS=str(len(cores)))
+                    out = files.enter_context(tempfile.TemporaryFile("w+"))
+                    err = files.enter_context(tempfile.TemporaryFile("w+"))
+                    child = subprocess.Popen(
+                        job.command,
+                        stdout=out,
+                        stderr=err,
+                        text=True,
+                        env=env,
+                        preexec_fn=(lambda c=cores: os.sched_setaffinity(0, c)) if cores else None,
+                    )
+                    running[child] = (index, slot, time.perf_counter(), out, err)
+                time.sleep(0.5)
+                for child in [c for c in running if c.poll() is not None]:
+                    index, slot, started, out, err = running.pop(child)
+                    wall = time.perf_counter() - started
+                    out.seek(0)
+                    err.seek(0)
+                    done = subprocess.CompletedProcess(
+                        child.args, child.returncode, out.read(), err.read()
+                    )
+                    free.append(slot)
+                    if not stopped:
+                        results[index] = jobs[index].read(done, wall)
     finally:
         signal.signal(signal.SIGTERM, previous)
     if stopped:
         sys.exit(128 + signal.SIGTERM)
-    return subprocess.CompletedProcess(command, child.returncode, out, err)
+    return results
 
 
-def run_preset(preset: str, seed: int, overrides: list[str], uri: str, metric: str) -> dict:
-    started = time.perf_counter()
-    done = _run_child(
-        [
-            sys.executable,
-            "-m",
-            "mbrl_cli",
-            "run",
-            preset,
-            f"seed={seed}",
-            *overrides,
-            "--json",
-            "--tracking-uri",
-            uri,
-            "--experiment",
-            f"bench-{preset}",
-        ]  # fmt: skip
-    )
-    wall = time.perf_counter() - started
-    if done.returncode != 0:
-        return {"seed": seed, "error": done.stderr.strip().splitlines()[-1:], "wall_s": wall}
-    summary = json.loads(done.stdout)
-    client = MlflowClient(tracking_uri=uri)
-    history = [(int(m.step), m.value) for m in client.get_metric_history(summary["run_id"], metric)]
-    parent = client.get_run(summary["run_id"]).data.metrics
-    planning = [m.value for m in _stage_metric(client, summary["run_id"], "plan/ms_per_action")]
-    return {
-        "seed": seed,
-        "run_id": summary["run_id"],
-        "history": history,
-        "final": parent.get("final/eval_return_mean"),
-        "wall_s": wall,
-        "plan_ms_per_action": statistics.median(planning) if planning else None,
-    }
+def preset_job(preset: str, seed: int, overrides: list[str], uri: str, metric: str) -> Job:
+    command = [
+        sys.executable, "-m", "mbrl_cli", "run", preset, f"seed={seed}", *overrides,
+        "--json", "--tracking-uri", uri, "--experiment", f"bench-{preset}",
+    ]  # fmt: skip
+
+    def read(done: subprocess.CompletedProcess, wall: float) -> dict:
+        if done.returncode != 0:
+            return {"seed": seed, "error": done.stderr.strip().splitlines()[-1:], "wall_s": wall}
+        summary = json.loads(done.stdout)
+        client = MlflowClient(tracking_uri=uri)
+        history = [
+            (int(m.step), m.value) for m in client.get_metric_history(summary["run_id"], metric)
+        ]
+        parent = client.get_run(summary["run_id"]).data.metrics
+        planning = [m.value for m in _stage_metric(client, summary["run_id"], "plan/ms_per_action")]
+        return {
+            "seed": seed,
+            "run_id": summary["run_id"],
+            "history": history,
+            "final": parent.get("final/eval_return_mean"),
+            "wall_s": wall,
+            "plan_ms_per_action": statistics.median(planning) if planning else None,
+        }
+
+    return Job(command, read)
+
+
+def sac_job(env_id: str, seed: int, total_steps: int, target: float, success: bool) -> Job:
+    """`run_sac` in a child process of its own (so it can run beside the others)."""
+    spec = json.dumps([env_id, seed, total_steps, target, success])
+    command = [sys.executable, str(Path(__file__).resolve()), "--sac-run", spec]
+
+    def read(done: subprocess.CompletedProcess, wall: float) -> dict:
+        if done.returncode != 0:
+            return {"seed": seed, "error": done.stderr.strip().splitlines()[-1:], "wall_s": wall}
+        return json.loads(done.stdout)
+
+    return Job(command, read)
 
 
 def _stage_metric(client: MlflowClient, parent_id: str, key: str) -> list:
@@ -136,7 +202,7 @@ def run_sac(env_id: str, seed: int, total_steps: int, target: float, success: bo
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--preset", required=True)
+    parser.add_argument("--preset")
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--target", type=float, default=None, help="default: the preset's")
     parser.add_argument("--override", action="append", default=[])
@@ -145,7 +211,19 @@ def main() -> None:
     )
     parser.add_argument("--vs-sac", action="store_true")
     parser.add_argument("--sac-steps", type=int, default=50_000)
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="runs at a time, each pinned to its share of the cores (1: one after another)",
+    )
+    parser.add_argument("--sac-run", help=argparse.SUPPRESS)  # internal: one SAC run
     args = parser.parse_args()
+    if args.sac_run:
+        print(json.dumps(run_sac(*json.loads(args.sac_run))))
+        return
+    if args.preset is None:
+        parser.error("the following arguments are required: --preset")
     Path("runs").mkdir(exist_ok=True)
     config = resolve_config(args.preset, args.override)
     success = config.env.id.startswith("Fetch")
@@ -155,7 +233,12 @@ def main() -> None:
     if target is None:
         parser.error("the preset names no target_return: pass --target")
     seeds = [int(s) for s in args.seeds.split(",")]
-    runs = [run_preset(args.preset, s, args.override, args.tracking_uri, metric) for s in seeds]
+    jobs = [preset_job(args.preset, s, args.override, args.tracking_uri, metric) for s in seeds]
+    if args.vs_sac:
+        jobs += [sac_job(config.env.id, s, args.sac_steps, target, success) for s in seeds]
+    started = time.perf_counter()
+    done = run_jobs(jobs, args.jobs)
+    runs, sac = done[: len(seeds)], done[len(seeds) :]
     reached = [steps_to_target(r.get("history", []), target) for r in runs]
     for run, steps in zip(runs, reached, strict=True):
         run["steps_to_target"] = steps
@@ -169,11 +252,11 @@ def main() -> None:
         "steps_to_target": reached,
         "median_steps_to_target": statistics.median(finite),
         "runs": runs,
-        "wall_s": sum(r["wall_s"] for r in runs),
+        "wall_s": time.perf_counter() - started,
+        "jobs": args.jobs,
     }
     if args.vs_sac:
-        sac = [run_sac(config.env.id, s, args.sac_steps, target, success) for s in seeds]
-        sac_steps = [steps_to_target(r["history"], target) for r in sac]
+        sac_steps = [steps_to_target(r.get("history", []), target) for r in sac]
         sac_median = statistics.median([s if s is not None else float("inf") for s in sac_steps])
         result["sac"] = {
             "steps_to_target": sac_steps,
