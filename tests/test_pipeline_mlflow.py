@@ -89,6 +89,21 @@ def test_evaluate_on_its_own_logs_a_gif_and_success_rate(cli, client) -> None:
     assert videos and videos[0].path.endswith(".gif")
 
 
+def test_fetchreach_preset_fits_on_hindsight_goals_end_to_end(cli, client) -> None:
+    """The preset's relabeling runs inside the pipeline, new goals scored by the task."""
+    result = cli(
+        "run", "fetchreach-tdmpc", "collect.seed_steps=100", "collect.steps=50",
+        "loop.env_steps=150", "model.updates=20", "model.hidden=32", "model.latent_dim=16",
+        "plan.samples=16", "plan.elites=4", "plan.iterations=1", "evaluate.episodes=1", "--json",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["status"] == "FINISHED"
+    fits = [r for r in _children(client, client.get_run(summary["run_id"]))
+            if r.data.tags.get("mbrl.stage") == "fit-model"]  # fmt: skip
+    assert fits and all(np.isfinite(r.data.metrics["model/reward_loss"]) for r in fits)
+
+
 def test_pixel_collect_keeps_uint8_frames_and_states(cli, tracking_uri) -> None:
     result = cli(
         "collect", "quickstart", *RANDOM, "env.id=InvertedPendulum-v5", "env.obs=pixels",
