@@ -8,8 +8,9 @@ targets for Q, and a policy that maximizes Q with an entropy bonus. Reward and Q
 regress in symlog space (as TD-MPC2's two-hot heads do, without the bins), so returns of
 hundreds are learned as fast as rewards of one. With `episodic`, a termination head
 T(z') learns where episodes end (binary cross-entropy, end windows oversampled): plans
-count rewards and the end value only while the episode is predicted to go on. (SiLU stands in for
-TD-MPC2's Mish: the same shape at a sixth of the CPU cost, which planning pays often.)
+count rewards and the end value only while the episode is predicted to go on. (SiLU
+stands in for TD-MPC2's Mish: the same shape at a sixth of the CPU cost, which planning
+pays often.)
 """
 
 from __future__ import annotations
