@@ -39,10 +39,12 @@ def steps_to_target(history: list[tuple[int, float]], target: float) -> int | No
 
 @dataclass
 class Job:
-    """One child process: a preset's `mbrl run` or a SAC run, and how to read its output."""
+    """One child process: a preset's `mbrl run` or a SAC run, and how to read what a
+    successful one printed (a failed one reports its last stderr line instead)."""
 
+    seed: int
     command: list[str]
-    read: Callable[[subprocess.CompletedProcess, float], dict]  # (finished child, wall s)
+    read: Callable[[str, float], dict]  # (stdout, wall seconds)
 
 
 def _core_groups(jobs: int) -> list[set[int]]:
@@ -99,12 +101,15 @@ def run_jobs(jobs: list[Job], parallel: int) -> list[dict]:
                     wall = time.perf_counter() - started
                     out.seek(0)
                     err.seek(0)
-                    done = subprocess.CompletedProcess(
-                        child.args, child.returncode, out.read(), err.read()
-                    )
                     free.append(slot)
-                    if not stopped:
-                        results[index] = jobs[index].read(done, wall)
+                    if stopped:
+                        continue
+                    job = jobs[index]
+                    if child.returncode == 0:
+                        results[index] = job.read(out.read(), wall)
+                    else:
+                        error = err.read().strip().splitlines()[-1:]
+                        results[index] = {"seed": job.seed, "error": error, "wall_s": wall}
     finally:
         signal.signal(signal.SIGTERM, previous)
     if stopped:
@@ -118,10 +123,8 @@ def preset_job(preset: str, seed: int, overrides: list[str], uri: str, metric: s
         "--json", "--tracking-uri", uri, "--experiment", f"bench-{preset}",
     ]  # fmt: skip
 
-    def read(done: subprocess.CompletedProcess, wall: float) -> dict:
-        if done.returncode != 0:
-            return {"seed": seed, "error": done.stderr.strip().splitlines()[-1:], "wall_s": wall}
-        summary = json.loads(done.stdout)
+    def read(stdout: str, wall: float) -> dict:
+        summary = json.loads(stdout)
         client = MlflowClient(tracking_uri=uri)
         history = [
             (int(m.step), m.value) for m in client.get_metric_history(summary["run_id"], metric)
@@ -137,7 +140,7 @@ def preset_job(preset: str, seed: int, overrides: list[str], uri: str, metric: s
             "plan_ms_per_action": statistics.median(planning) if planning else None,
         }
 
-    return Job(command, read)
+    return Job(seed, command, read)
 
 
 def sac_job(env_id: str, seed: int, total_steps: int, target: float, success: bool) -> Job:
@@ -145,12 +148,7 @@ def sac_job(env_id: str, seed: int, total_steps: int, target: float, success: bo
     spec = json.dumps([env_id, seed, total_steps, target, success])
     command = [sys.executable, str(Path(__file__).resolve()), "--sac-run", spec]
 
-    def read(done: subprocess.CompletedProcess, wall: float) -> dict:
-        if done.returncode != 0:
-            return {"seed": seed, "error": done.stderr.strip().splitlines()[-1:], "wall_s": wall}
-        return json.loads(done.stdout)
-
-    return Job(command, read)
+    return Job(seed, command, lambda stdout, wall: json.loads(stdout))
 
 
 def _stage_metric(client: MlflowClient, parent_id: str, key: str) -> list:
