@@ -104,6 +104,23 @@ def test_tdmpc_consistency_loss_falls(pendulum_data) -> None:
     assert after["consistency_relative"] < 0.25 * before["consistency_relative"]
 
 
+def test_tdmpc_td_targets_stay_within_what_the_rewards_allow() -> None:
+    """A target Q gone wild (1e8) cannot pull Q past the returns rewards of [lo, 0] allow."""
+    torch.manual_seed(0)
+    cfg = ModelConfig(kind="tdmpc", hidden=32, latent_dim=16, discount=0.9)
+    model = ModelCheckpoint.fresh(cfg, linear_spec(), CPU).model.train()
+    batch = SequenceSampler(linear_episodes(10, 20), 3, CPU).sample(64, np.random.default_rng(0))
+    with torch.no_grad():
+        model.q_target.layers[-1].bias.fill_(20.0)  # symexp(20): about 5e8
+        _, parts = model.loss(batch)
+    lowest = float(batch["rewards"].min()) / (1 - cfg.discount)
+    assert model.reward_high <= 0 and model.reward_low == pytest.approx(
+        float(batch["rewards"].min())
+    )
+    # Q starts near 0 in symlog space, so its error is at most symlog(lowest)^2.
+    assert parts["value_loss"] <= float(np.log1p(-lowest)) ** 2
+
+
 def test_end_windows_are_oversampled() -> None:
     episodes = walled_episodes(40)
     sampler = SequenceSampler(episodes, 3, CPU, end_fraction=0.25)

@@ -67,11 +67,21 @@ class TDMPCModel(WorldModel):
         self.q = EnsembleMLP(tc.num_q, [latent + act, *hidden, 1])
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.register_buffer("q_scale", torch.ones(()))
+        # The reward range seen in training: no discounted return can leave the range it
+        # allows, so TD targets are clamped to it (a fast target Q cannot run away).
+        self.register_buffer("reward_low", torch.tensor(float("inf")))
+        self.register_buffer("reward_high", torch.tensor(float("-inf")))
         self.has_continue = tc.episodic
         self.end_fraction = tc.end_fraction if tc.episodic else 0.0
         self.termination_head = (
             mlp([latent, *hidden, 1], nn.SiLU, norm=True) if tc.episodic else None
         )
+
+    def _load_from_state_dict(self, state_dict: dict, prefix: str, *args: object) -> None:
+        # Checkpoints from before the reward bounds existed load with "nothing seen yet".
+        for name in ("reward_low", "reward_high"):
+            state_dict.setdefault(prefix + name, getattr(self, name).clone())
+        super()._load_from_state_dict(state_dict, prefix, *args)
 
     # -- pieces ---------------------------------------------------------------------
     def _q_raw(self, z: Tensor, a: Tensor, net: nn.Module | None = None) -> Tensor:
@@ -85,6 +95,21 @@ class TDMPCModel(WorldModel):
 
     def _pi(self, z: Tensor, sample: bool) -> tuple[Tensor, Tensor]:
         return squashed_gaussian(self.pi(z), sample)
+
+    @torch.no_grad()
+    def _bounded(self, td_target: Tensor, rewards: Tensor) -> Tensor:
+        """Clamps targets to [min(lo, lo/(1-g)), max(hi, hi/(1-g))] of the rewards seen."""
+        low = torch.minimum(self.reward_low, rewards.min())
+        high = torch.maximum(self.reward_high, rewards.max())
+        if self.training:
+            self.reward_low.copy_(low)
+            self.reward_high.copy_(high)
+        if self.cfg.discount >= 1.0:
+            return td_target
+        horizon_sum = 1.0 / (1.0 - self.cfg.discount)
+        return td_target.clamp(
+            torch.minimum(low, low * horizon_sum), torch.maximum(high, high * horizon_sum)
+        )
 
     # -- the world-model interface --------------------------------------------------
     def initial_latent(self, obs: Tensor) -> Tensor:
@@ -120,7 +145,7 @@ class TDMPCModel(WorldModel):
             q_next = self._q_all(targets_z.flatten(0, 1), next_a, self.q_target)
             pick = torch.randperm(tc.num_q, device=q_next.device)[:2]
             v_next = q_next[pick].min(0).values.unflatten(0, (obs.shape[0], horizon))
-            td_target = rewards + gamma * not_done * v_next
+            td_target = self._bounded(rewards + gamma * not_done * v_next, rewards)
         z = self.initial_latent(obs[:, 0])
         zs, consistency, reward_loss, value_loss, end_loss = [z], 0.0, 0.0, 0.0, 0.0
         for t in range(horizon):
