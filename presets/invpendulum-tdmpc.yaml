@@ -10,7 +10,7 @@ loop:
   env_steps: 2000
 model:
   tdmpc:
-    tau: 0.01            # the rate its README figures were measured with
+    tau: 0.05            # a fast target: the value must see the rail's end ~100 steps ahead
   updates: 250
   discount: 0.99
 plan:
