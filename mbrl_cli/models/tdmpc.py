@@ -6,7 +6,9 @@ a tanh-Gaussian policy prior pi(z). Losses over H steps, weighted rho^t: latent
 consistency with the encoder of the real next observation, reward regression, TD
 targets for Q, and a policy that maximizes Q with an entropy bonus. Reward and Q heads
 regress in symlog space (as TD-MPC2's two-hot heads do, without the bins), so returns of
-hundreds are learned as fast as rewards of one. With `episodic`, a termination head
+hundreds are learned as fast as rewards of one. TD targets are clamped to the range of
+discounted returns that the rewards seen so far allow, so a fast target Q (large `tau`)
+cannot run away on its own extrapolation. With `episodic`, a termination head
 T(z') learns where episodes end (binary cross-entropy, end windows oversampled): plans
 count rewards and the end value only while the episode is predicted to go on. (SiLU
 stands in for TD-MPC2's Mish: the same shape at a sixth of the CPU cost, which planning
