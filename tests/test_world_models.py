@@ -105,7 +105,7 @@ def test_tdmpc_consistency_loss_falls(pendulum_data) -> None:
 
 
 def test_tdmpc_td_targets_stay_within_what_the_rewards_allow() -> None:
-    """A target Q gone wild (1e8) cannot pull Q past the returns rewards of [lo, 0] allow."""
+    """A target Q gone wild (5e8) cannot pull Q past the returns rewards of [lo, 0] allow."""
     torch.manual_seed(0)
     cfg = ModelConfig(kind="tdmpc", hidden=32, latent_dim=16, discount=0.9)
     model = ModelCheckpoint.fresh(cfg, linear_spec(), CPU).model.train()
