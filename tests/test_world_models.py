@@ -121,6 +121,35 @@ def test_tdmpc_td_targets_stay_within_what_the_rewards_allow() -> None:
     assert parts["value_loss"] <= float(np.log1p(-lowest)) ** 2
 
 
+def _rescaled(episodes, scale: np.ndarray):
+    """The same system seen through features on very different scales."""
+    for episode in episodes:
+        episode["observations"] = episode["observations"] * scale.astype(np.float32)
+    return episodes
+
+
+def test_tdmpc_normalized_obs_learn_rewards_of_a_tiny_feature() -> None:
+    """x2 observed at 1/100 of x1's scale (Reacher's offsets beside its joint speeds): with
+    the standardizer the reward, -|x|^2, is learned far better in the same updates."""
+    scale = np.array([30.0, 0.03])
+    errors = {}
+    for normalize in (False, True):
+        cfg = ModelConfig(
+            kind="tdmpc", hidden=32, latent_dim=16, updates=150, tdmpc={"normalize_obs": normalize}
+        )
+        spec = linear_spec()
+        model = _fit(cfg, spec, _rescaled(linear_episodes(40, 20), scale)).model.eval()
+        test = SequenceSampler(_rescaled(linear_episodes(10, 20, seed=1), scale), 1, CPU)
+        batch = test.sample(512, np.random.default_rng(2))
+        with torch.no_grad():
+            z = model.initial_latent(batch["obs"][:, 0])
+            _, predicted = model.imagine_step(z, batch["actions"][:, 0])
+        errors[normalize] = float((predicted - batch["rewards"][:, 0]).abs().mean())
+        if normalize:  # fixed by the first fit from the training data, then left alone
+            assert model.obs_stats_fixed and model.obs_std[0] > 100 * model.obs_std[1]
+    assert errors[True] < 0.5 * errors[False], errors
+
+
 def test_end_windows_are_oversampled() -> None:
     episodes = walled_episodes(40)
     sampler = SequenceSampler(episodes, 3, CPU, end_fraction=0.25)

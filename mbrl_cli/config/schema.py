@@ -78,6 +78,12 @@ class TDMPCModelConfig(Section):
     value_coef: float = Field(0.1, ge=0.0)
     entropy_coef: float = Field(1e-4, ge=0.0)
     tau: float = Field(0.01, gt=0.0, le=1.0, description="Target Q update rate.")
+    normalize_obs: bool = Field(
+        False,
+        description="State observations: standardize each feature by the mean and std of the "
+        "first fit's data (then fixed), so features on scales 100x apart (Reacher: joint "
+        "speeds ~10, fingertip offsets ~0.1) weigh alike in the encoder.",
+    )
     episodic: bool = Field(
         False,
         description="Learn where episodes end (a termination head, as TD-MPC2's episodic "

@@ -14,6 +14,8 @@ from abc import ABC, abstractmethod
 import torch
 from torch import Tensor, nn
 
+from mbrl_cli.data import Episodes
+
 
 class WorldModel(nn.Module, ABC):
     kind: str = ""
@@ -72,6 +74,9 @@ class WorldModel(nn.Module, ABC):
     @abstractmethod
     def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         """Training loss on a batch of real sequences and its named components."""
+
+    def prepare_fit(self, episodes: Episodes) -> None:
+        """Hook before a fit sees its training episodes (e.g. fixing input statistics)."""
 
     def after_update(self) -> None:
         """Hook after each optimizer step (e.g. slow-moving target networks)."""

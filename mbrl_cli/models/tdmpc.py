@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from mbrl_cli.config.schema import ModelConfig
+from mbrl_cli.data import Episodes
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.layers import (
@@ -73,6 +74,12 @@ class TDMPCModel(WorldModel):
         # allows, so TD targets are clamped to it (a fast target Q cannot run away).
         self.register_buffer("reward_low", torch.tensor(float("inf")))
         self.register_buffer("reward_high", torch.tensor(float("-inf")))
+        # Observation standardizer (state obs, `normalize_obs`), fixed by the first fit.
+        self.normalize_obs = tc.normalize_obs and not self.pixels
+        obs_dim = spec.obs_shape[0]
+        self.register_buffer("obs_mean", torch.zeros(obs_dim))
+        self.register_buffer("obs_std", torch.ones(obs_dim))
+        self.register_buffer("obs_stats_fixed", torch.tensor(False))
         self.has_continue = tc.episodic
         self.end_fraction = tc.end_fraction if tc.episodic else 0.0
         self.termination_head = (
@@ -80,8 +87,8 @@ class TDMPCModel(WorldModel):
         )
 
     def _load_from_state_dict(self, state_dict: dict, prefix: str, *args: object) -> None:
-        # Checkpoints from before the reward bounds existed load with "nothing seen yet".
-        for name in ("reward_low", "reward_high"):
+        # Checkpoints from before these buffers existed load with "nothing seen yet".
+        for name in ("reward_low", "reward_high", "obs_mean", "obs_std", "obs_stats_fixed"):
             state_dict.setdefault(prefix + name, getattr(self, name).clone())
         super()._load_from_state_dict(state_dict, prefix, *args)
 
@@ -113,9 +120,17 @@ class TDMPCModel(WorldModel):
             torch.minimum(low, low * horizon_sum), torch.maximum(high, high * horizon_sum)
         )
 
+    def _encode(self, obs: Tensor) -> Tensor:
+        if self.pixels:
+            return self.encoder(obs)
+        obs = obs.float()
+        if self.normalize_obs:
+            obs = (obs - self.obs_mean) / self.obs_std
+        return self.encoder(obs)
+
     # -- the world-model interface --------------------------------------------------
     def initial_latent(self, obs: Tensor) -> Tensor:
-        return self.encoder(obs if self.pixels else obs.float())
+        return self._encode(obs)
 
     def imagine_step(self, latent: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
         x = torch.cat([latent, action], dim=-1)
@@ -140,7 +155,7 @@ class TDMPCModel(WorldModel):
         not_done = 1.0 - batch["terminated"].float()
         horizon = actions.shape[1]
         with torch.no_grad():
-            targets_z = self.encoder(obs[:, 1:].flatten(0, 1)).unflatten(
+            targets_z = self._encode(obs[:, 1:].flatten(0, 1)).unflatten(
                 0, obs.shape[:1] + (horizon,)
             )
             next_a, _ = self._pi(targets_z.flatten(0, 1), sample=True)
@@ -192,6 +207,16 @@ class TDMPCModel(WorldModel):
             "value_loss": value_loss.item() / horizon,
             "pi_loss": pi_loss.item(),
         }
+
+    @torch.no_grad()
+    def prepare_fit(self, episodes: Episodes) -> None:
+        """Fixes the standardizer on the first fit: later fits see the same encoder inputs."""
+        if not self.normalize_obs or bool(self.obs_stats_fixed) or not len(episodes):
+            return
+        obs = torch.as_tensor(episodes.flat()["observations"], dtype=torch.float32)
+        self.obs_mean.copy_(obs.mean(0))
+        self.obs_std.copy_(obs.std(0).clamp_min(1e-3))
+        self.obs_stats_fixed.fill_(True)
 
     @torch.no_grad()
     def after_update(self) -> None:

@@ -90,6 +90,7 @@ class ModelTrainer:
         """`relabel` gives training windows hindsight goals; validation keeps the real ones."""
         device = self.model.device
         train, val = split_episodes(episodes, self.cfg.val_fraction, rng)
+        self.model.prepare_fit(train)
         length = self.model.sequence_length
         train_s = SequenceSampler(
             train,
