@@ -18,13 +18,24 @@ import gymnasium as gym
 import numpy as np
 
 
-def plan_return(sim, qpos, qvel, sequences: np.ndarray) -> np.ndarray:
+def repeated_step(env, action: np.ndarray, repeat: int) -> tuple[float, bool, bool]:
+    """One agent action held for `repeat` raw steps, as `env.action_repeat` does in mbrl."""
+    total, terminated, truncated = 0.0, False, False
+    for _ in range(repeat):
+        _, reward, terminated, truncated, _ = env.step(action)
+        total += float(reward)
+        if terminated or truncated:
+            break
+    return total, terminated, truncated
+
+
+def plan_return(sim, qpos, qvel, sequences: np.ndarray, repeat: int) -> np.ndarray:
     """Undiscounted return of each [H, A] sequence from the copied state."""
     returns = np.zeros(len(sequences))
     for i, sequence in enumerate(sequences):
         sim.set_state(qpos, qvel)
         for action in sequence:
-            _, reward, terminated, _, _ = sim.step(action)
+            reward, terminated, _ = repeated_step(sim, action, repeat)
             returns[i] += reward
             if terminated:
                 break
@@ -45,11 +56,13 @@ def episode(env_id: str, horizon: int, seed: int, args: argparse.Namespace) -> f
         for _ in range(args.iterations):
             noise = rng.standard_normal((args.samples, *mean.shape))
             sequences = np.clip(mean + std * noise, low, high)
-            scores = plan_return(sim, state.qpos.copy(), state.qvel.copy(), sequences)
+            scores = plan_return(
+                sim, state.qpos.copy(), state.qvel.copy(), sequences, args.action_repeat
+            )
             elites = sequences[np.argsort(scores)[-args.elites :]]
             mean, std = elites.mean(0), np.maximum(elites.std(0), 0.05 * (high - low))
-        _, reward, terminated, truncated, _ = env.step(mean[0])
-        total += float(reward)
+        reward, terminated, truncated = repeated_step(env, mean[0], args.action_repeat)
+        total += reward
         done = terminated or truncated
         mean = np.concatenate([mean[1:], np.zeros_like(mean[:1])])  # warm start
     env.close()
@@ -65,6 +78,7 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=256)
     parser.add_argument("--iterations", type=int, default=4)
     parser.add_argument("--elites", type=int, default=32)
+    parser.add_argument("--action-repeat", type=int, default=1, help="raw steps per action")
     args = parser.parse_args()
     started = time.perf_counter()
     results = {}
@@ -73,7 +87,8 @@ def main() -> None:
         results[str(horizon)] = {"returns": [round(r, 2) for r in returns],
                                  "mean": round(float(np.mean(returns)), 2)}  # fmt: skip
     print(json.dumps({"env": args.env, "method": "cem", "samples": args.samples,
-                      "iterations": args.iterations, "elites": args.elites, "horizon": results,
+                      "iterations": args.iterations, "elites": args.elites,
+                      "action_repeat": args.action_repeat, "horizon": results,
                       "wall_s": round(time.perf_counter() - started, 1)}, indent=2))  # fmt: skip
 
 
