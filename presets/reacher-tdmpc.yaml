@@ -3,21 +3,23 @@ extends: pendulum-tdmpc
 target_return: -6
 env:
   id: Reacher-v5
+  action_repeat: 2         # 5 planned actions see 10 raw steps: the foresight reaching needs
 collect:
   seed_steps: 500
   steps: 500
 loop:
-  env_steps: 5000
+  env_steps: 4000
 model:
   tdmpc:
-    tau: 0.01            # the rate its README figures were measured with
+    tau: 0.01
+    normalize_obs: true    # joint speeds (~10) beside fingertip offsets (~0.1)
   updates: 500
   discount: 0.95
 plan:
-  horizon: 5               # measured: horizon 10 x 128 plans did no better by 1,500 steps
+  horizon: 5
   samples: 256
   elites: 32
   discount: 0.95
 evaluate:
   episodes: 5
-  every: 1000
+  every: 500

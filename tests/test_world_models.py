@@ -129,7 +129,7 @@ def _rescaled(episodes, scale: np.ndarray):
 
 
 def test_tdmpc_normalized_obs_learn_rewards_of_a_tiny_feature() -> None:
-    """x2 observed at 1/100 of x1's scale (Reacher's offsets beside its joint speeds): with
+    """x2 observed at 1/1000 of x1's scale (Reacher's offsets beside its joint speeds): with
     the standardizer the reward, -|x|^2, is learned far better in the same updates."""
     scale = np.array([30.0, 0.03])
     errors = {}
