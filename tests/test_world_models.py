@@ -135,7 +135,7 @@ def test_tdmpc_normalized_obs_learn_rewards_of_a_tiny_feature() -> None:
     errors = {}
     for normalize in (False, True):
         cfg = ModelConfig(
-            kind="tdmpc", hidden=32, latent_dim=16, updates=150, tdmpc={"normalize_obs": normalize}
+            kind="tdmpc", hidden=64, latent_dim=16, updates=300, tdmpc={"normalize_obs": normalize}
         )
         spec = linear_spec()
         model = _fit(cfg, spec, _rescaled(linear_episodes(40, 20), scale)).model.eval()
