@@ -1,7 +1,7 @@
 """The `mbrl` command. Commands are thin: resolve the config once, then call the engine.
 
 Exit status: 0 done, 1 a run crashed (marked FAILED), 2 bad input (nothing left RUNNING),
-130 interrupted (runs marked KILLED).
+130 interrupted by Ctrl-C or SIGTERM (runs marked KILLED).
 """
 
 from __future__ import annotations
@@ -461,9 +461,15 @@ def config_schema() -> None:
     typer.echo(json.dumps(RunConfig.model_json_schema(), indent=2))
 
 
+def _terminated(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # a scheduler's stop (SIGTERM) ends runs as Ctrl-C does
+
+
 def main(argv: list[str] | None = None) -> Any:
     import signal
 
-    # Ctrl-C must reach the runs (KILLED) even when a parent started us with SIGINT ignored.
+    # Ctrl-C must reach the runs (KILLED) even when a parent started us with SIGINT ignored;
+    # SIGTERM (timeout, docker stop, Slurm preemption) too, or they would stay RUNNING.
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _terminated)
     return app(args=argv if argv is not None else sys.argv[1:], prog_name="mbrl")

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import mlflow
 import numpy as np
 import pytest
+from mlflow.tracking import MlflowClient
 
 from mbrl_cli.data import Episodes
 from mbrl_cli.stages import STAGES
@@ -135,6 +140,31 @@ def test_a_crash_marks_runs_failed_keeps_metrics_and_exits_1(cli, client, monkey
     assert "collect/return_mean" in collect.data.metrics  # what was logged is kept
     failing = next(r for r in runs if r.data.tags.get("mbrl.stage") == "evaluate")
     assert "simulated crash" in failing.data.tags["mbrl.error"]
+
+
+def test_sigterm_marks_runs_killed(tmp_path: Path) -> None:
+    """A scheduler stops jobs with SIGTERM: the runs must not stay RUNNING in the store."""
+    tracking_uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    longer = [w for w in TINY if not w.startswith("loop.env_steps")] + ["loop.env_steps=5000"]
+    job = subprocess.Popen(
+        [sys.executable, "-m", "mbrl_cli", "run", "quickstart", *longer,
+         "--tracking-uri", tracking_uri, "--experiment", "sigterm-test"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    client = MlflowClient(tracking_uri)
+    deadline = time.time() + 120
+    while True:
+        experiment = client.get_experiment_by_name("sigterm-test")
+        runs = client.search_runs([experiment.experiment_id]) if experiment else []
+        if any(r.data.tags.get("mbrl.stage") == "fit-model" for r in runs):
+            break
+        assert time.time() < deadline and job.poll() is None
+        time.sleep(0.3)
+    job.send_signal(signal.SIGTERM)
+    job.communicate(timeout=120)
+    assert job.returncode == 130
+    runs = client.search_runs([experiment.experiment_id])
+    assert runs and {r.info.status for r in runs} == {"KILLED"}
 
 
 def test_ctrl_c_marks_runs_killed(cli, client, monkeypatch) -> None:
