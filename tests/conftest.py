@@ -67,6 +67,18 @@ def running_runs(client) -> list:
     return client.search_runs(experiments, filter_string="attributes.status = 'RUNNING'")
 
 
+def wait_for_runs(client, experiment_name: str, ready, process, timeout: float = 120.0):
+    """Polls the store until `ready(runs)` holds; fails if `process` exits first."""
+    deadline = time.time() + timeout
+    while True:
+        experiment = client.get_experiment_by_name(experiment_name)
+        runs = client.search_runs([experiment.experiment_id]) if experiment else []
+        if ready(runs):
+            return experiment
+        assert time.time() < deadline and process.poll() is None
+        time.sleep(0.3)
+
+
 def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))

@@ -6,7 +6,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import mlflow
@@ -16,7 +15,7 @@ from mlflow.tracking import MlflowClient
 
 from mbrl_cli.data import Episodes
 from mbrl_cli.stages import STAGES
-from tests.conftest import RANDOM, TINY, running_runs
+from tests.conftest import RANDOM, TINY, running_runs, wait_for_runs
 
 
 def _children(client, run) -> list:
@@ -152,14 +151,8 @@ def test_sigterm_marks_runs_killed(tmp_path: Path) -> None:
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     client = MlflowClient(tracking_uri)
-    deadline = time.time() + 120
-    while True:
-        experiment = client.get_experiment_by_name("sigterm-test")
-        runs = client.search_runs([experiment.experiment_id]) if experiment else []
-        if any(r.data.tags.get("mbrl.stage") == "fit-model" for r in runs):
-            break
-        assert time.time() < deadline and job.poll() is None
-        time.sleep(0.3)
+    fitting = lambda runs: any(r.data.tags.get("mbrl.stage") == "fit-model" for r in runs)  # noqa: E731
+    experiment = wait_for_runs(client, "sigterm-test", fitting, job)
     job.send_signal(signal.SIGTERM)
     job.communicate(timeout=120)
     assert job.returncode == 130

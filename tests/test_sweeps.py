@@ -17,7 +17,7 @@ from mlflow.tracking import MlflowClient
 
 from mbrl_cli.pipeline.cache import REUSED_TAG
 from mbrl_cli.sweep.grid import parse_grid, split_values
-from tests.conftest import TINY, _free_port, wait_for_http
+from tests.conftest import TINY, _free_port, wait_for_http, wait_for_runs
 
 GRID = ["plan.horizon=2,3", "plan.method=mppi,cem", "seed=0"]
 
@@ -150,14 +150,8 @@ def test_ctrl_c_stops_a_sweep_and_marks_unfinished_trials_killed(tmp_path: Path)
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     client = MlflowClient(tracking_uri)
-    deadline = time.time() + 120
-    while True:
-        experiment = client.get_experiment_by_name("sweep-interrupt")
-        runs = client.search_runs([experiment.experiment_id]) if experiment else []
-        if any(r.data.tags.get("mbrl.sweep_trial") == "0" for r in runs):
-            break
-        assert time.time() < deadline and sweep.poll() is None
-        time.sleep(0.3)
+    started = lambda runs: any(r.data.tags.get("mbrl.sweep_trial") == "0" for r in runs)  # noqa: E731
+    experiment = wait_for_runs(client, "sweep-interrupt", started, sweep)
     time.sleep(2)
     sweep.send_signal(signal.SIGINT)
     sweep.communicate(timeout=120)
