@@ -76,7 +76,7 @@ class TDMPCModel(WorldModel):
         self.register_buffer("reward_high", torch.tensor(float("-inf")))
         # Observation standardizer (state obs, `normalize_obs`), fixed by the first fit.
         self.normalize_obs = tc.normalize_obs and not self.pixels
-        obs_dim = spec.obs_shape[0]
+        obs_dim = 0 if self.pixels else spec.obs_shape[0]
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
         self.register_buffer("obs_std", torch.ones(obs_dim))
         self.register_buffer("obs_stats_fixed", torch.tensor(False))
