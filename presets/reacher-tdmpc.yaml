@@ -11,7 +11,7 @@ loop:
   env_steps: 4000
 model:
   tdmpc:
-    tau: 0.01
+    tau: 0.01              # not pendulum-tdmpc's 0.005: the rate this preset was measured with
     normalize_obs: true    # joint speeds (~10) beside fingertip offsets (~0.1)
   updates: 500
   discount: 0.95

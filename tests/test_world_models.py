@@ -147,6 +147,9 @@ def test_tdmpc_normalized_obs_learn_rewards_of_a_tiny_feature() -> None:
         errors[normalize] = float((predicted - batch["rewards"][:, 0]).abs().mean())
         if normalize:  # fixed by the first fit from the training data, then left alone
             assert model.obs_stats_fixed and model.obs_std[0] > 100 * model.obs_std[1]
+            before = model.obs_std.clone()
+            model.prepare_fit(_rescaled(linear_episodes(5, 20, seed=3), 10 * scale))
+            assert torch.equal(model.obs_std, before)
     assert errors[True] < 0.5 * errors[False], errors
 
 
