@@ -66,6 +66,18 @@ def test_pixel_frames_are_64x64x3_uint8_with_state_kept() -> None:
         assert info["state"].shape == (4,)
 
 
+def test_frame_stack_shows_the_last_frames_newest_last() -> None:
+    """One frame holds no velocity: a stack of 3 does (a reset repeats its first frame)."""
+    cfg = EnvConfig(id="InvertedPendulum-v5", obs="pixels", frame_stack=3)
+    assert describe_env(cfg).obs_shape == (64, 64, 9)
+    with make_env(cfg) as env:
+        first, _ = env.reset(seed=0)
+        np.testing.assert_array_equal(first[..., :3], first[..., 6:])
+        second, *_ = env.step(np.array([1.0]))
+        np.testing.assert_array_equal(second[..., 3:6], first[..., 6:])
+        assert not np.array_equal(second[..., 6:], first[..., 6:])  # the pole moved
+
+
 def test_action_repeat_counts_raw_steps() -> None:
     cfg = EnvConfig(id="Pendulum-v1", action_repeat=4)
     assert describe_env(cfg).max_episode_steps == 50

@@ -24,6 +24,9 @@ class EnvConfig(Section):
         "state", description="state: the task's vector; pixels: 64x64x3 uint8 MuJoCo frames."
     )
     image_size: int = Field(64, ge=16, le=256, description="Side of a rendered frame (pixels).")
+    frame_stack: int = Field(
+        1, ge=1, le=8, description="Pixels: the last N frames stacked on the channel axis."
+    )
     action_repeat: int = Field(1, ge=1, le=32, description="Raw env steps per agent action.")
     max_episode_steps: int | None = Field(
         None, ge=1, description="Episode length in raw env steps; null: the task's own limit."

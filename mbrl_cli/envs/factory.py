@@ -90,6 +90,7 @@ class MbrlEnv:
         self._high = np.asarray(self._env.action_space.high, dtype=np.float64)
         self._pixels = pixels
         self._render_video = render_video
+        self._stack: list[np.ndarray] = []
 
     # -- observations -------------------------------------------------------------
     def _state_and_goal(self, raw_obs: Any) -> tuple[np.ndarray, np.ndarray | None]:
@@ -115,12 +116,18 @@ class MbrlEnv:
             out["goal"] = goal
             out["achieved"] = np.asarray(raw_obs["achieved_goal"], dtype=np.float32)
             out["success"] = float(info.get("is_success", 0.0))
-        obs = self._frame() if self._pixels else state
-        return obs, out
+        if not self._pixels:
+            return state, out
+        frame = self._frame()
+        if self.cfg.frame_stack == 1:
+            return frame, out
+        self._stack = (self._stack or [frame] * self.cfg.frame_stack)[1:] + [frame]
+        return np.concatenate(self._stack, axis=-1), out
 
     # -- the episode API ------------------------------------------------------------
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         raw_obs, info = self._env.reset(seed=seed)
+        self._stack = []
         return self._observe(raw_obs, info)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:

@@ -96,9 +96,9 @@ class EnsembleMLP(nn.Module):
 class ConvEncoder(nn.Module):
     """64x64x3 uint8 frames -> a feature vector (4 stride-2 convs, DreamerV1 shape)."""
 
-    def __init__(self, depth: int, out_dim: int, image_size: int = 64) -> None:
+    def __init__(self, depth: int, out_dim: int, image_size: int = 64, channels: int = 3) -> None:
         super().__init__()
-        chans = [3, depth, 2 * depth, 4 * depth, 8 * depth]
+        chans = [channels, depth, 2 * depth, 4 * depth, 8 * depth]
         layers: list[nn.Module] = []
         for a, b in zip(chans[:-1], chans[1:], strict=True):
             layers += [nn.Conv2d(a, b, 4, stride=2, padding=1), nn.SiLU()]

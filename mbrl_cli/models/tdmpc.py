@@ -58,7 +58,7 @@ class TDMPCModel(WorldModel):
         hidden = [cfg.hidden] * max(cfg.layers - 1, 1)
         latent, act = cfg.latent_dim, spec.action_dim
         if self.pixels:
-            body: nn.Module = ConvEncoder(32, latent, spec.obs_shape[0])
+            body: nn.Module = ConvEncoder(32, latent, spec.obs_shape[0], spec.obs_shape[-1])
         else:
             body = mlp([spec.obs_shape[0], *hidden, latent], nn.SiLU, norm=True)
         self.encoder = nn.Sequential(body, SimNorm(tc.simnorm_group))
