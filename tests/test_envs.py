@@ -99,6 +99,11 @@ def test_unknown_env_id_is_a_user_error() -> None:
         describe_env(EnvConfig(id="NoSuchEnv-v0"))
 
 
+def test_frame_stack_without_pixels_is_a_user_error() -> None:
+    with pytest.raises(UserError, match="env.obs=pixels"):
+        describe_env(EnvConfig(id="InvertedPendulum-v5", frame_stack=3))
+
+
 def test_pixels_on_a_non_mujoco_task_is_a_user_error() -> None:
     with pytest.raises(UserError, match="env.obs=pixels"):
         describe_env(EnvConfig(id="Pendulum-v1", obs="pixels"))

@@ -282,7 +282,9 @@ def test_fit_model_without_a_dataset_is_exit_2(cli) -> None:
 
 
 def test_pixel_rssm_dream_logs_a_gif(cli, client) -> None:
-    args = ["env.id=InvertedPendulum-v5", "env.obs=pixels", "collect.steps=120", "model.kind=rssm",
+    """Two stacked frames (6 channels) in and out: the GIF shows the newest frame."""
+    args = ["env.id=InvertedPendulum-v5", "env.obs=pixels", "env.frame_stack=2",
+            "collect.steps=120", "model.kind=rssm",
             "model.hidden=32", "model.batch_size=4", "model.updates=3", "model.rssm.deter=32",
             "model.rssm.cnn_depth=4", "model.rssm.seq_len=6", "dream.horizon=4", "dream.context=2",
             "dream.parallel=32", "dream.start_states=4"]  # fmt: skip

@@ -121,11 +121,11 @@ class ActorCritic:
                 slow.lerp_(fast, cfg.slow_critic_tau)
         self.updates += 1
         return {
-            "actor/imagined_return": float(imagined.rewards.sum(0).mean()),
-            "actor/target_mean": float(returns.mean()),
+            "actor/imagined_return": float(imagined.rewards.detach().sum(0).mean()),
+            "actor/target_mean": float(returns.detach().mean()),
             "actor/actor_loss": actor_loss.item(),
             "actor/critic_loss": critic_loss.item(),
-            "actor/entropy": float(entropy.mean()),
+            "actor/entropy": float(entropy.detach().mean()),
             "actor/return_scale": float(scale),
         }
 

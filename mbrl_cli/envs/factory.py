@@ -81,6 +81,10 @@ class MbrlEnv:
     def __init__(self, cfg: EnvConfig, *, render_video: bool = False) -> None:
         self.cfg = cfg
         pixels = cfg.obs == "pixels"
+        if cfg.frame_stack > 1 and not pixels:
+            raise UserError(
+                f"env.frame_stack={cfg.frame_stack} stacks camera frames; it needs env.obs=pixels"
+            )
         wants_frames = pixels or render_video
         size = cfg.image_size if pixels else None
         self._env = _gym_make(cfg, "rgb_array" if wants_frames else None, size)

@@ -94,7 +94,8 @@ class EnsembleMLP(nn.Module):
 
 
 class ConvEncoder(nn.Module):
-    """64x64x3 uint8 frames -> a feature vector (4 stride-2 convs, DreamerV1 shape)."""
+    """64x64 uint8 frames (3 channels per stacked frame) -> a feature vector (4 stride-2
+    convs, DreamerV1 shape)."""
 
     def __init__(self, depth: int, out_dim: int, image_size: int = 64, channels: int = 3) -> None:
         super().__init__()
@@ -113,9 +114,10 @@ class ConvEncoder(nn.Module):
 
 
 class ConvDecoder(nn.Module):
-    """A feature vector -> a 64x64x3 frame in [0, 1] (mirror of the encoder)."""
+    """A feature vector -> a 64x64 frame (3 channels per stacked frame) in [0, 1]: the
+    mirror of the encoder."""
 
-    def __init__(self, in_dim: int, depth: int, image_size: int = 64) -> None:
+    def __init__(self, in_dim: int, depth: int, image_size: int = 64, channels: int = 3) -> None:
         super().__init__()
         self.side = image_size // 16
         self.depth = depth
@@ -124,7 +126,7 @@ class ConvDecoder(nn.Module):
         layers: list[nn.Module] = []
         for a, b in zip(chans[:-1], chans[1:], strict=True):
             layers += [nn.ConvTranspose2d(a, b, 4, stride=2, padding=1), nn.SiLU()]
-        layers.append(nn.ConvTranspose2d(depth, 3, 4, stride=2, padding=1))
+        layers.append(nn.ConvTranspose2d(depth, channels, 4, stride=2, padding=1))
         self.net = nn.Sequential(*layers)
 
     def forward(self, features: Tensor) -> Tensor:

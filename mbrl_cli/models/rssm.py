@@ -36,8 +36,9 @@ class RSSM(WorldModel):
         self.sequence_length = rc.seq_len
         hidden = cfg.hidden
         if self.pixels:
-            self.encoder: nn.Module = ConvEncoder(rc.cnn_depth, hidden, spec.obs_shape[0])
-            self.decoder: nn.Module = ConvDecoder(self.latent_dim, rc.cnn_depth, spec.obs_shape[0])
+            size, channels = spec.obs_shape[0], spec.obs_shape[-1]
+            self.encoder: nn.Module = ConvEncoder(rc.cnn_depth, hidden, size, channels)
+            self.decoder: nn.Module = ConvDecoder(self.latent_dim, rc.cnn_depth, size, channels)
         else:
             self.encoder = mlp([spec.obs_shape[0], hidden, hidden], norm=True)
             self.decoder = mlp([self.latent_dim, hidden, hidden, spec.obs_shape[0]], norm=True)

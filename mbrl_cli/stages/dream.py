@@ -63,7 +63,11 @@ def _dream_gif(
     dreamt_latents = torch.cat([posterior[:context], torch.stack([z[0] for z in latents])])
     dream = _as_frames(model.decode(dreamt_latents))
     real = obs[0, :steps].cpu().numpy()
-    return [np.concatenate([real[i], recon[i], dream[i]], axis=1) for i in range(steps)]
+    newest = slice(-3, None)  # of stacked frames (env.frame_stack), the latest one
+    return [
+        np.concatenate([real[i, ..., newest], recon[i, ..., newest], dream[i, ..., newest]], 1)
+        for i in range(steps)
+    ]
 
 
 ActionFn = Callable[[Tensor, int], Tensor]
