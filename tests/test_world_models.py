@@ -163,6 +163,39 @@ def test_end_windows_are_oversampled() -> None:
     assert base < 0.2 and share == pytest.approx(0.25 + 0.75 * base, abs=0.03)
 
 
+def test_padded_windows_show_episodes_shorter_than_the_window() -> None:
+    """Windows of 32 over episodes that mostly end sooner: padded, every terminated episode
+    is seen, each fall in as many windows as its length allows, the rest masked off."""
+    episodes = walled_episodes(40)
+    plain = SequenceSampler(episodes, 32, CPU)
+    padded = SequenceSampler(episodes, 32, CPU, pad_ends=True)
+    ended = [len(ep["actions"]) for ep in episodes if ep["terminated"][-1]]
+    cut = [len(ep["actions"]) for ep in episodes if not ep["terminated"][-1]]
+    assert padded.num_windows == sum(ended) + sum(max(0, n - 31) for n in cut)
+    assert plain.num_windows < padded.num_windows / 2 and "mask" not in plain.batch(np.arange(1))
+    batch = padded.batch(np.arange(padded.num_windows))
+    mask = batch["mask"]
+    assert int(batch["terminated"][mask].sum()) == sum(min(n, 32) for n in ended)
+    real = mask.sum(1)
+    short = int(torch.nonzero(real < 32)[0])  # a window that runs past its episode's end
+    n = int(real[short])
+    assert torch.equal(batch["obs"][short, n:], batch["obs"][short, n : n + 1].expand(33 - n, -1))
+
+
+def test_rssm_learns_falls_from_episodes_shorter_than_its_window() -> None:
+    """Half the episodes end before 32 steps, the RSSM's window: it still learns where."""
+    cfg = ModelConfig(kind="rssm", hidden=64, batch_size=16, updates=300,
+                      rssm={"deter": 64, "stoch": 8, "classes": 8, "seq_len": 32})  # fmt: skip
+    model = _fit(cfg, walled_spec(), walled_episodes(200)).model.eval()
+    xs = torch.tensor([[-1.0], [1.0], [0.0], [0.0], [0.5], [-0.5]])
+    push = torch.tensor([[-1.0], [1.0], [1.0], [-1.0], [-1.0], [1.0]])  # out, out, then in
+    with torch.no_grad():
+        z, _ = model.imagine_step(model.initial_latent(xs), push)
+        alive = model.continue_prob(z).numpy()
+    # Unpadded, this fit reads 0.997-0.998 for all six: it never saw most falls.
+    assert alive[:2].mean() < 0.85 and (alive[2:] > 0.98).all(), alive
+
+
 def test_episodic_tdmpc_learns_where_a_known_system_ends() -> None:
     """Imagined steps that cross a wall at |x| = 1 end; steps that stay inside go on."""
     cfg = ModelConfig(kind="tdmpc", hidden=64, latent_dim=16, updates=600, tdmpc={"episodic": True})

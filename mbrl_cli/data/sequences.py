@@ -13,7 +13,8 @@ from mbrl_cli.errors import UserError
 class SequenceSampler:
     """Windows of `length` transitions (length+1 observations) from whole episodes.
 
-    Batch layout: obs [B, L+1, ...], actions [B, L, A], rewards [B, L], terminated [B, L].
+    Batch layout: obs [B, L+1, ...], actions [B, L, A], rewards [B, L], terminated [B, L],
+    and with `pad_ends` a mask [B, L] of the transitions that happened.
     Index arrays are built once per dataset version, so sampling is one fancy-index.
     """
 
@@ -26,14 +27,20 @@ class SequenceSampler:
         shorten: bool = False,
         relabel: GoalRelabeler | None = None,
         end_fraction: float = 0.0,
+        pad_ends: bool = False,
     ) -> None:
         """With `shorten`, windows shrink to the longest episode when none is long enough
         (early random data on tasks that end fast, such as InvertedPendulum). With
         `relabel`, sampled windows (not `batch` calls without an rng) get hindsight goals.
-        `end_fraction` of each sampled batch comes from windows that end in a termination."""
+        `end_fraction` of each sampled batch comes from windows that end in a termination.
+        With `pad_ends`, windows also start at every step of an episode that terminated and
+        run past its end, padded (last observation repeated) and masked: without them a
+        window longer than an episode never sees it, and an agent whose episodes all end
+        fast (a pole that falls in 5 steps) never shows its model a fall."""
         self.device = device
         self.relabel = relabel
         self.end_fraction = end_fraction
+        self.pad_ends = pad_ends
         self.flat = episodes.flat()
         lengths = self.flat["episode_lengths"]
         if shorten:
@@ -41,19 +48,23 @@ class SequenceSampler:
         self.length = length
         obs_offsets = np.concatenate([[0], np.cumsum(lengths + 1)[:-1]])
         trans_offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-        obs_starts, trans_starts, episode_last = [], [], []
-        for steps, o, t in zip(lengths, obs_offsets, trans_offsets, strict=True):
-            if steps >= length:
-                starts = np.arange(steps - length + 1)
+        ended = self.flat["terminated"][trans_offsets + lengths - 1]
+        obs_starts, trans_starts, episode_last, real_steps = [], [], [], []
+        for steps, o, t, end in zip(lengths, obs_offsets, trans_offsets, ended, strict=True):
+            count = steps if pad_ends and end else steps - length + 1
+            if count > 0:
+                starts = np.arange(count)
                 obs_starts.append(o + starts)
                 trans_starts.append(t + starts)
-                episode_last.append(np.full(len(starts), o + steps))
+                episode_last.append(np.full(count, o + steps))
+                real_steps.append(np.minimum(steps - starts, length))
         if not obs_starts:
             raise UserError(f"no episode has {length} transitions, the model's sequence length")
         self.obs_starts = np.concatenate(obs_starts)
         self.trans_starts = np.concatenate(trans_starts)
         self.episode_last = np.concatenate(episode_last)
-        last_transition = self.trans_starts + self.length - 1
+        self.real_steps = np.concatenate(real_steps)  # transitions before a window's end
+        last_transition = self.trans_starts + self.real_steps - 1
         self.end_windows = np.flatnonzero(self.flat["terminated"][last_transition])
         if relabel is not None and "achieved" not in self.flat:
             raise UserError("goal relabeling needs episodes that record achieved goals")
@@ -65,14 +76,17 @@ class SequenceSampler:
     def batch(
         self, index: np.ndarray, rng: np.random.Generator | None = None
     ) -> dict[str, torch.Tensor]:
-        obs_idx = self.obs_starts[index][:, None] + np.arange(self.length + 1)
-        trans_idx = self.trans_starts[index][:, None] + np.arange(self.length)
+        real = self.real_steps[index][:, None]
+        obs_idx = self.obs_starts[index][:, None] + np.minimum(np.arange(self.length + 1), real)
+        trans_idx = self.trans_starts[index][:, None] + np.minimum(np.arange(self.length), real - 1)
         out = {
             "obs": self.flat["observations"][obs_idx],
             "actions": self.flat["actions"][trans_idx],
             "rewards": self.flat["rewards"][trans_idx],
             "terminated": self.flat["terminated"][trans_idx],
         }
+        if self.pad_ends:
+            out["mask"] = np.arange(self.length) < real
         if "states" in self.flat:
             out["states"] = self.flat["states"][obs_idx]
         if self.relabel is not None and rng is not None:

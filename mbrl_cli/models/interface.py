@@ -26,6 +26,9 @@ class WorldModel(nn.Module, ABC):
     has_decoder: bool = False
     has_continue: bool = False  # whether continue_prob is learned (else always 1)
     end_fraction: float = 0.0  # share of training windows that should end in a termination
+    # Whether training windows run past terminations (padded, with a mask the loss honours):
+    # for kinds whose windows are long beside the episodes an agent has early on.
+    pads_episode_ends: bool = False
 
     # -- perception -----------------------------------------------------------------
     @abstractmethod

@@ -23,6 +23,7 @@ class RSSM(WorldModel):
     kind = "rssm"
     has_decoder = True
     has_continue = True
+    pads_episode_ends = True  # windows of 32-50 steps beside falls of 5
 
     def __init__(self, cfg: ModelConfig, spec: EnvSpec) -> None:
         super().__init__()
@@ -113,22 +114,27 @@ class RSSM(WorldModel):
             kl_dyn.append(_categorical_kl(post.detach(), prior))
             kl_rep.append(_categorical_kl(post, prior.detach()))
         feats = torch.stack(latents, 1)
+        # Steps past an episode's end (padded windows) count for nothing.
+        mask = batch.get("mask")
+        steps = None if mask is None else mask.float()
+        seen = None if steps is None else _with_first(steps)
         recon = self.decoder(feats)
         if self.pixels:
-            recon_loss = ((recon - frames_to_unit(obs)) ** 2).sum((-3, -2, -1)).mean()
+            recon_err = ((recon - frames_to_unit(obs)) ** 2).sum((-3, -2, -1))
         else:
-            recon_loss = ((recon - symlog(obs.float())) ** 2).sum(-1).mean()
-        reward_loss = (
-            (self.reward_head(feats[:, 1:])[..., 0] - symlog(batch["rewards"])) ** 2
-        ).mean()
+            recon_err = ((recon - symlog(obs.float())) ** 2).sum(-1)
+        recon_loss = _mean(recon_err, seen)
+        reward_err = (self.reward_head(feats[:, 1:])[..., 0] - symlog(batch["rewards"])) ** 2
+        reward_loss = _mean(reward_err, steps)
         continues = 1.0 - batch["terminated"].float()
-        continue_loss = F.binary_cross_entropy_with_logits(
-            self.continue_head(feats[:, 1:])[..., 0], continues
+        continue_err = F.binary_cross_entropy_with_logits(
+            self.continue_head(feats[:, 1:])[..., 0], continues, reduction="none"
         )
+        continue_loss = _mean(continue_err, steps)
         dyn = torch.stack(kl_dyn, 1)
         rep = torch.stack(kl_rep, 1)
-        dyn_loss = dyn.clamp_min(rc.free_nats).mean()
-        rep_loss = rep.clamp_min(rc.free_nats).mean()
+        dyn_loss = _mean(dyn.clamp_min(rc.free_nats), steps)
+        rep_loss = _mean(rep.clamp_min(rc.free_nats), steps)
         total = (
             recon_loss
             + reward_loss
@@ -140,8 +146,20 @@ class RSSM(WorldModel):
             "reconstruction_loss": recon_loss.item(),
             "reward_loss": reward_loss.item(),
             "continue_loss": continue_loss.item(),
-            "kl": dyn.mean().item(),
+            "kl": _mean(dyn, steps).item(),
         }
+
+
+def _mean(x: Tensor, mask: Tensor | None) -> Tensor:
+    """The mean over the real entries (all of them without a mask)."""
+    if mask is None:
+        return x.mean()
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def _with_first(mask: Tensor) -> Tensor:
+    """A transition mask [B, T] -> an observation mask [B, T+1]: the first is always real."""
+    return torch.cat([torch.ones_like(mask[:, :1]), mask], 1)
 
 
 def _categorical_kl(p: Tensor, q: Tensor) -> Tensor:

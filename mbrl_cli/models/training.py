@@ -99,8 +99,11 @@ class ModelTrainer:
             shorten=True,
             relabel=relabel,
             end_fraction=self.model.end_fraction,
+            pad_ends=self.model.pads_episode_ends,
         )
-        val_s = SequenceSampler(val, train_s.length, device, shorten=True)
+        val_s = SequenceSampler(
+            val, train_s.length, device, shorten=True, pad_ends=self.model.pads_episode_ends
+        )
         started = time.perf_counter()
         if isinstance(self.model, StateDynamicsModel):
             report = self._fit_epochs(train_s, val_s, rng, sink)

@@ -14,11 +14,22 @@ CONTEXT = 16  # real steps the posterior of a recurrent model sees before a star
 
 
 def start_latents(ctx: StageContext, world, sampler: SequenceSampler, count: int) -> torch.Tensor:
-    """Latents of real states (the posterior's, for a recurrent model), [count, D]."""
+    """Latents of real states (the posterior's, for a recurrent model), [count, D]; from
+    padded windows, only those of observations that happened."""
     windows = max(1, -(-count // (sampler.length + 1)))
-    batch = sampler.sample(windows, ctx.state.rng)
-    with torch.no_grad():
-        latents = world.observe(batch["obs"], batch["actions"]).flatten(0, 1)
+    chunks, found = [], 0
+    while found < count:
+        batch = sampler.sample(windows, ctx.state.rng)
+        with torch.no_grad():
+            latents = world.observe(batch["obs"], batch["actions"])
+        if "mask" in batch:
+            mask = batch["mask"]
+            latents = latents[torch.cat([torch.ones_like(mask[:, :1]), mask], 1)]
+        else:
+            latents = latents.flatten(0, 1)
+        chunks.append(latents)
+        found += latents.shape[0]
+    latents = torch.cat(chunks)
     pick = torch.as_tensor(
         ctx.state.rng.permutation(latents.shape[0])[:count], device=latents.device
     )
@@ -43,7 +54,9 @@ def train_actor(ctx: StageContext) -> None:
     model = world.model
     model.eval()
     length = CONTEXT if model.kind == "rssm" else 1
-    sampler = SequenceSampler(dataset, length, ctx.device, shorten=True)
+    sampler = SequenceSampler(
+        dataset, length, ctx.device, shorten=True, pad_ends=model.pads_episode_ends
+    )
     history: list[dict[str, float]] = []
     for _ in range(cfg.updates):
         history.append(
