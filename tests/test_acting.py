@@ -145,3 +145,22 @@ def test_actor_critic_improves_its_imagined_return() -> None:
         agent.update(model, starts)
     after = imagined_return()
     assert after > before + 0.5 * abs(before)
+
+
+def test_symlog_critic_learns_a_value_of_100_in_reward_units() -> None:
+    """Reward 10 forever at discount 0.9: V = 100. Regressing symlog(return), the critic
+    (read back in reward units, as planners read it) gets there in 400 updates; regressing
+    raw returns, it is still short of 90."""
+    values = {}
+    for symlog_critic in (False, True):
+        torch.manual_seed(0)
+        model = KnownModel(1, lambda x, u: torch.full_like(x[:, 0], 10.0), step=0.0)
+        cfg = ActorConfig(horizon=5, discount=0.9, critic_symlog=symlog_critic,
+                          critic_lr=3e-3, slow_critic_tau=0.1, hidden=32)  # fmt: skip
+        agent = ActorCritic(cfg, 1, 1, torch.device("cpu"))
+        starts = torch.linspace(-1, 1, 64)[:, None]
+        for _ in range(400):
+            agent.update(model, starts)
+        with torch.no_grad():
+            values[symlog_critic] = float(agent.critic(starts).mean())
+    assert values[True] == pytest.approx(100.0, rel=0.03) and values[False] < 90, values

@@ -108,6 +108,25 @@ def test_fetchreach_preset_fits_on_hindsight_goals_end_to_end(cli, client) -> No
     assert fits and all(np.isfinite(r.data.metrics["model/reward_loss"]) for r in fits)
 
 
+def test_rssm_dreamer_preset_runs_on_padded_windows_end_to_end(cli, client) -> None:
+    """The pixel Dreamer preset's pipeline on state (a tiny RSSM): random InvertedPendulum
+    episodes are shorter than its 32-step windows, so both the fit and train-actor's start
+    latents come from padded windows."""
+    result = cli(
+        "run", "invpendulum-pixels-dreamer", "env.obs=state", "collect.seed_steps=100",
+        "collect.steps=50", "loop.env_steps=150", "model.updates=5", "model.hidden=32",
+        "model.rssm.deter=32", "model.rssm.stoch=4", "model.rssm.classes=4",
+        "actor.updates=5", "actor.batch_size=64", "actor.hidden=32", "evaluate.episodes=1",
+        "--json",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["status"] == "FINISHED"
+    actors = [r for r in _children(client, client.get_run(summary["run_id"]))
+              if r.data.tags.get("mbrl.stage") == "train-actor"]  # fmt: skip
+    assert actors and all(np.isfinite(r.data.metrics["actor/critic_loss"]) for r in actors)
+
+
 def test_pixel_collect_keeps_uint8_frames_and_states(cli, tracking_uri) -> None:
     result = cli(
         "collect", "quickstart", *RANDOM, "env.id=InvertedPendulum-v5", "env.obs=pixels",

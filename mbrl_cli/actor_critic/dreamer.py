@@ -23,6 +23,7 @@ from mbrl_cli.actor_critic.returns import PercentileScale, lambda_returns, trunc
 from mbrl_cli.config.schema import ActorConfig
 from mbrl_cli.errors import NonFiniteLossError
 from mbrl_cli.models.interface import WorldModel
+from mbrl_cli.models.layers import symlog
 
 
 @contextmanager
@@ -51,7 +52,7 @@ class ActorCritic:
     ) -> None:
         self.cfg = cfg
         self.actor = Actor(latent_dim, action_dim, cfg.hidden, cfg.layers).to(device)
-        self.critic = Critic(latent_dim, cfg.hidden, cfg.layers).to(device)
+        self.critic = Critic(latent_dim, cfg.hidden, cfg.layers, cfg.critic_symlog).to(device)
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
@@ -104,11 +105,11 @@ class ActorCritic:
         self.actor_opt.step()
 
         critic_inputs = imagined.latents[:-1].detach()
-        predicted = self.critic(critic_inputs)
-        target = returns.detach()
-        critic_loss = (
-            weights * ((predicted - target) ** 2 + (predicted - values[:-1].detach()) ** 2)
-        ).mean()
+        predicted = self.critic.raw(critic_inputs)
+        target, slow = returns.detach(), values[:-1].detach()
+        if cfg.critic_symlog:  # regress in the space the critic predicts in
+            target, slow = symlog(target), symlog(slow)
+        critic_loss = (weights * ((predicted - target) ** 2 + (predicted - slow) ** 2)).mean()
         self._check_finite("critic", critic_loss)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()

@@ -179,6 +179,11 @@ class ActorConfig(Section):
     critic_lr: float = Field(3e-4, gt=0.0)
     entropy_coef: float = Field(3e-4, ge=0.0)
     slow_critic_tau: float = Field(0.02, gt=0.0, le=1.0)
+    critic_symlog: bool = Field(
+        False,
+        description="The critic regresses symlog(return) (DreamerV3): returns of 100 train "
+        "as gently as returns of 1.",
+    )
     grad_clip: float = Field(100.0, gt=0.0)
 
 

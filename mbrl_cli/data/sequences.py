@@ -101,6 +101,12 @@ class SequenceSampler:
         return self.batch(index, rng)
 
 
+def observation_mask(mask: torch.Tensor) -> torch.Tensor:
+    """A padded window's transition mask [B, L] -> its observations that happened [B, L+1]
+    (the first always did)."""
+    return torch.cat([torch.ones_like(mask[:, :1]), mask], 1)
+
+
 def split_episodes(
     episodes: Episodes, fraction: float, rng: np.random.Generator
 ) -> tuple[Episodes, Episodes]:

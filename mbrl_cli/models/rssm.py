@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from mbrl_cli.config.schema import ModelConfig
+from mbrl_cli.data.sequences import observation_mask
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.layers import ConvDecoder, ConvEncoder, frames_to_unit, mlp, symexp, symlog
@@ -117,7 +118,7 @@ class RSSM(WorldModel):
         # Steps past an episode's end (padded windows) count for nothing.
         mask = batch.get("mask")
         steps = None if mask is None else mask.float()
-        seen = None if steps is None else _with_first(steps)
+        seen = None if steps is None else observation_mask(steps)
         recon = self.decoder(feats)
         if self.pixels:
             recon_err = ((recon - frames_to_unit(obs)) ** 2).sum((-3, -2, -1))
@@ -155,11 +156,6 @@ def _mean(x: Tensor, mask: Tensor | None) -> Tensor:
     if mask is None:
         return x.mean()
     return (x * mask).sum() / mask.sum().clamp_min(1.0)
-
-
-def _with_first(mask: Tensor) -> Tensor:
-    """A transition mask [B, T] -> an observation mask [B, T+1]: the first is always real."""
-    return torch.cat([torch.ones_like(mask[:, :1]), mask], 1)
 
 
 def _categorical_kl(p: Tensor, q: Tensor) -> Tensor:

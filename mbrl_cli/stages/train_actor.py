@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from mbrl_cli.actor_critic.checkpoint import ActorCheckpoint
-from mbrl_cli.data.sequences import SequenceSampler
+from mbrl_cli.data.sequences import SequenceSampler, observation_mask
 from mbrl_cli.pipeline.context import StageContext
 from mbrl_cli.stages.registry import register_stage
 
@@ -23,8 +23,7 @@ def start_latents(ctx: StageContext, world, sampler: SequenceSampler, count: int
         with torch.no_grad():
             latents = world.observe(batch["obs"], batch["actions"])
         if "mask" in batch:
-            mask = batch["mask"]
-            latents = latents[torch.cat([torch.ones_like(mask[:, :1]), mask], 1)]
+            latents = latents[observation_mask(batch["mask"])]
         else:
             latents = latents.flatten(0, 1)
         chunks.append(latents)
