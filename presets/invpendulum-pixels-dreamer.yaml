@@ -28,6 +28,11 @@ actor:
   horizon: 15
   updates: 100
   batch_size: 256
+  # 3e-4 (the default) balanced and then fell for good: screened with env.obs=state, seed 0
+  # reached 995.8 at 2,000 steps and 2.0 at 3,000 (8,000 steps: never back above 33);
+  # 1e-4 reached 1000 at 6,000 and stayed between 128 and 1000 (README, Results).
+  actor_lr: 0.0001
+  critic_lr: 0.0001
 evaluate:
   policy: actor
   episodes: 5
