@@ -24,6 +24,15 @@ def _children(client, run) -> list:
     )
 
 
+def _finished_stage_runs(client, result, stage: str) -> list:
+    """The nested runs of one stage, once the pipeline run printed by --json FINISHED."""
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["status"] == "FINISHED"
+    children = _children(client, client.get_run(summary["run_id"]))
+    return [r for r in children if r.data.tags.get("mbrl.stage") == stage]
+
+
 def test_quickstart_parent_nested_params_metrics_tags(cli, client, tracking_uri) -> None:
     result = cli("run", "quickstart", *TINY, "--json", "--experiment", "qs-test")
     assert result.exit_code == 0, result.output
@@ -100,11 +109,7 @@ def test_fetchreach_preset_fits_on_hindsight_goals_end_to_end(cli, client) -> No
         "loop.env_steps=150", "model.updates=20", "model.hidden=32", "model.latent_dim=16",
         "plan.samples=16", "plan.elites=4", "plan.iterations=1", "evaluate.episodes=1", "--json",
     )  # fmt: skip
-    assert result.exit_code == 0, result.output
-    summary = json.loads(result.stdout)
-    assert summary["status"] == "FINISHED"
-    fits = [r for r in _children(client, client.get_run(summary["run_id"]))
-            if r.data.tags.get("mbrl.stage") == "fit-model"]  # fmt: skip
+    fits = _finished_stage_runs(client, result, "fit-model")
     assert fits and all(np.isfinite(r.data.metrics["model/reward_loss"]) for r in fits)
 
 
@@ -119,11 +124,7 @@ def test_rssm_dreamer_preset_runs_on_padded_windows_end_to_end(cli, client) -> N
         "actor.updates=5", "actor.batch_size=64", "actor.hidden=32", "evaluate.episodes=1",
         "--json",
     )  # fmt: skip
-    assert result.exit_code == 0, result.output
-    summary = json.loads(result.stdout)
-    assert summary["status"] == "FINISHED"
-    actors = [r for r in _children(client, client.get_run(summary["run_id"]))
-              if r.data.tags.get("mbrl.stage") == "train-actor"]  # fmt: skip
+    actors = _finished_stage_runs(client, result, "train-actor")
     assert actors and all(np.isfinite(r.data.metrics["actor/critic_loss"]) for r in actors)
 
 
