@@ -44,6 +44,11 @@ def test_bad_overrides_name_the_key(override: str, named: str) -> None:
         resolve_config("quickstart", [override])
 
 
+def test_stop_at_target_without_a_target_is_a_user_error() -> None:
+    with pytest.raises(UserError, match=r"loop\.stop_at_target needs target_return"):
+        resolve_config("quickstart", ["target_return=null", "loop.stop_at_target=true"])
+
+
 def test_configs_are_frozen() -> None:
     config = resolve_config("quickstart")
     with pytest.raises(ValidationError):

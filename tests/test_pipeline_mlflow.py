@@ -198,3 +198,17 @@ def test_same_seed_gives_identical_metrics(cli, client, seed) -> None:
     first = json.loads(cli("run", "quickstart", *TINY, f"seed={seed}", "--json").stdout)
     second = json.loads(cli("run", "quickstart", *TINY, f"seed={seed}", "--json").stdout)
     assert first["metrics"] == second["metrics"]
+
+
+def test_stop_at_target_ends_the_loop_at_the_first_reach(cli, client) -> None:
+    """A benchmark spends nothing past the target: evaluated every pass against a target
+    any policy reaches, the loop stops after its first pass (200 seed + 100 loop steps of
+    a 1,000-step budget), and the steps to target are the same as without stopping."""
+    result = cli(
+        "run", "quickstart", *TINY, "loop.env_steps=1000", "collect.steps=100",
+        "evaluate.every=1", "target_return=-100000", "loop.stop_at_target=true", "--json",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    parent = client.get_run(json.loads(result.stdout)["run_id"])
+    assert parent.data.metrics["real_steps_to_target"] == 200
+    assert parent.data.metrics["final/real_steps"] == 300

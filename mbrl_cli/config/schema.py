@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class Section(BaseModel):
@@ -191,6 +191,12 @@ class LoopConfig(Section):
     env_steps: int = Field(
         0, ge=0, description="Real env step budget of a pipeline's loop (seed steps included)."
     )
+    stop_at_target: bool = Field(
+        False,
+        description="End the loop at the first evaluation that reaches the preset's target "
+        "(real_steps_to_target is unchanged; a sample-efficiency benchmark spends no compute "
+        "past it). The pipeline's steps after the loop still run.",
+    )
 
 
 class CheckpointConfig(Section):
@@ -231,3 +237,9 @@ class RunConfig(Section):
     actor: ActorConfig = ActorConfig()
     checkpoint: CheckpointConfig = CheckpointConfig()
     inputs: InputsConfig = InputsConfig()
+
+    @model_validator(mode="after")
+    def _stop_needs_a_target(self) -> RunConfig:
+        if self.loop.stop_at_target and self.target_return is None and self.target_success is None:
+            raise ValueError("loop.stop_at_target needs target_return or target_success")
+        return self

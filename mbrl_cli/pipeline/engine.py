@@ -205,7 +205,8 @@ class Runner:
         self._log_final_metrics()
 
     def _run_loop(self, loop: LoopBlock, index: int, first: int) -> None:
-        """Passes until `loop.env_steps`; `first` > 0 resumes a pass part-way through."""
+        """Passes until `loop.env_steps` (or the target, with `loop.stop_at_target`); `first`
+        > 0 resumes a pass part-way through."""
         budget = self.config.loop.env_steps
         while first > 0 or self.state.env_steps < budget:
             before = self.state.env_steps
@@ -218,6 +219,9 @@ class Runner:
                 raise UserError("the pipeline's loop spends no real env steps: check collect.steps")
             first = 0
             self._checkpoint(Position(index, 0))
+            reached = self._first_reach()
+            if self.config.loop.stop_at_target and reached is not None and reached is not False:
+                break
 
     # -- checkpoints ----------------------------------------------------------------
     def _run_key(self, run: RunLog) -> str:
