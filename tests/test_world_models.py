@@ -12,6 +12,7 @@ from mbrl_cli.config.schema import EnvConfig, ModelConfig
 from mbrl_cli.data.sequences import SequenceSampler
 from mbrl_cli.envs import describe_env, make_env
 from mbrl_cli.models.checkpoint import ModelCheckpoint
+from mbrl_cli.models.layers import ShiftedConvEncoder
 from mbrl_cli.policies import RandomPolicy
 from mbrl_cli.stages.dream import open_loop_errors
 from mbrl_cli.stages.rollout import collect_steps
@@ -229,6 +230,22 @@ def test_rssm_learns_to_reconstruct_pixels() -> None:
         checkpoint.trainer._step(sampler.sample(8, rng))
     after = checkpoint.model.loss(probe)[1]["reconstruction_loss"]
     assert after < 0.25 * before
+
+
+def test_spatial_pixel_encoder_shifts_training_frames_only() -> None:
+    """Shifts come from replicate padding: a frame of one colour reads the same however it
+    is shifted; a real frame reads differently from call to call in training only."""
+    torch.manual_seed(0)
+    encoder = ShiftedConvEncoder(64, 64, channels=6)
+    flat = torch.full((8, 64, 64, 6), 120, dtype=torch.uint8)
+    torch.testing.assert_close(encoder(flat), encoder(flat[:1]).expand(8, -1))
+    frames = torch.randint(0, 256, (8, 64, 64, 6), dtype=torch.uint8)
+    assert not torch.equal(encoder(frames), encoder(frames))
+    encoder.eval()
+    assert torch.equal(encoder(frames), encoder(frames))
+    assert encoder(frames).shape == (8, 64)
+    with pytest.raises(ValueError, match="multiple of 16"):
+        ShiftedConvEncoder(40, 64)
 
 
 @pytest.mark.parametrize("kind", ["mlp", "tdmpc", "rssm"])

@@ -113,6 +113,56 @@ class ConvEncoder(nn.Module):
         return self.out(self.net(x)).reshape(*lead, -1)
 
 
+class ShiftedConvEncoder(nn.Module):
+    """TD-MPC2's pixel encoder: 64x64 frames -> conv features that *are* the latent (no
+    linear layer; SimNorm after it turns each channel's 8 neighbouring cells into a
+    spatial softmax, so a latent group says where in the frame something is). Training
+    batches are shifted by up to `shift` pixels (replicate padding, one random offset per
+    frame), the augmentation that keeps a small pixel dataset from being memorized."""
+
+    def __init__(
+        self, latent_dim: int, image_size: int = 64, channels: int = 3, shift: int = 3
+    ) -> None:
+        super().__init__()
+        width = 32
+        side = image_size
+        for kernel, stride in [(7, 2), (5, 2), (3, 2), (3, 1)]:
+            side = (side - kernel) // stride + 1
+        if side < 1 or latent_dim % (side * side):
+            raise ValueError(
+                f"model.latent_dim must be a multiple of {side * side} for this pixel encoder "
+                f"({image_size}x{image_size} frames end as {side}x{side} feature maps)"
+            )
+        self.shift = shift
+        self.net = nn.Sequential(
+            nn.Conv2d(channels, width, 7, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(width, width, 5, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(width, width, 3, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(width, latent_dim // (side * side), 3, stride=1),
+            nn.Flatten(),
+        )
+
+    def _shifted(self, x: Tensor) -> Tensor:
+        n, _, h, w = x.shape
+        padded = F.pad(x, (self.shift,) * 4, mode="replicate")
+        offsets = torch.randint(0, 2 * self.shift + 1, (2, n, 1), device=x.device)
+        rows = offsets[0] + torch.arange(h, device=x.device)  # [n, h]
+        cols = offsets[1] + torch.arange(w, device=x.device)  # [n, w]
+        batch = torch.arange(n, device=x.device)[:, None, None]
+        # advanced indices around a slice: the result is [n, h, w, C]
+        return padded[batch, :, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2)
+
+    def forward(self, frames: Tensor) -> Tensor:
+        lead = frames.shape[:-3]
+        x = frames.reshape(-1, *frames.shape[-3:]).permute(0, 3, 1, 2).float() / 255.0 - 0.5
+        if self.training and self.shift:
+            x = self._shifted(x)
+        return self.net(x).reshape(*lead, -1)
+
+
 class ConvDecoder(nn.Module):
     """A feature vector -> a 64x64 frame (3 channels per stacked frame) in [0, 1]: the
     mirror of the encoder."""

@@ -30,6 +30,7 @@ from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.layers import (
     ConvEncoder,
     EnsembleMLP,
+    ShiftedConvEncoder,
     SimNorm,
     mlp,
     squashed_gaussian,
@@ -57,8 +58,10 @@ class TDMPCModel(WorldModel):
         self.pixels = spec.is_pixels
         hidden = [cfg.hidden] * max(cfg.layers - 1, 1)
         latent, act = cfg.latent_dim, spec.action_dim
-        if self.pixels:
-            body: nn.Module = ConvEncoder(32, latent, spec.obs_shape[0], spec.obs_shape[-1])
+        if self.pixels and tc.pixel_encoder == "spatial":
+            body: nn.Module = ShiftedConvEncoder(latent, spec.obs_shape[0], spec.obs_shape[-1])
+        elif self.pixels:
+            body = ConvEncoder(32, latent, spec.obs_shape[0], spec.obs_shape[-1])
         else:
             body = mlp([spec.obs_shape[0], *hidden, latent], nn.SiLU, norm=True)
         self.encoder = nn.Sequential(body, SimNorm(tc.simnorm_group))
