@@ -1,9 +1,10 @@
-description: InvertedPendulum-v5 from 64x64x3 frames with TD-MPC - a CNN encoder to the SimNorm latent, no decoder.
+description: InvertedPendulum-v5 from 64x64x3 frames with TD-MPC - TD-MPC2's CNN encoder to the SimNorm latent, 3 stacked frames, no decoder.
 extends: invpendulum-tdmpc
 target_return: 500
 env:
   obs: pixels
   action_repeat: 2
+  frame_stack: 3           # one frame shows no velocity; TD-MPC2 stacks 3
 collect:
   seed_steps: 1000
   steps: 500
@@ -11,6 +12,7 @@ loop:
   env_steps: 20000
 model:
   hidden: 256
+  latent_dim: 512          # TD-MPC2's: 32 channels x 4x4 cells of the last conv
   batch_size: 64
   updates: 250
 plan:

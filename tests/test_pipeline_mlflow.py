@@ -212,3 +212,15 @@ def test_stop_at_target_ends_the_loop_at_the_first_reach(cli, client) -> None:
     parent = client.get_run(json.loads(result.stdout)["run_id"])
     assert parent.data.metrics["real_steps_to_target"] == 200
     assert parent.data.metrics["final/real_steps"] == 300
+
+
+def test_pixel_tdmpc_preset_runs_end_to_end(cli, client) -> None:
+    """The pixel TD-MPC preset's own encoder, frame stack and planner at a tiny size."""
+    result = cli(
+        "run", "invpendulum-pixels-tdmpc", "collect.seed_steps=60", "collect.steps=30",
+        "loop.env_steps=90", "model.updates=3", "model.hidden=32", "model.batch_size=8",
+        "plan.samples=16", "plan.elites=4", "plan.iterations=1", "evaluate.episodes=1",
+        "--json",
+    )  # fmt: skip
+    fits = _finished_stage_runs(client, result, "fit-model")
+    assert fits and all(np.isfinite(r.data.metrics["model/value_loss"]) for r in fits)

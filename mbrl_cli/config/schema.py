@@ -87,11 +87,12 @@ class TDMPCModelConfig(Section):
         "first fit's data (then fixed), so features on scales 100x apart (Reacher: joint "
         "speeds ~10, fingertip offsets ~0.1) weigh alike in the encoder.",
     )
-    pixel_encoder: Literal["dense", "spatial"] = Field(
-        "dense",
-        description="Pixels: 'dense' = 4 stride-2 convs and a linear layer to the latent; "
-        "'spatial' = TD-MPC2's encoder, whose last conv features are the latent (latent_dim "
-        "a multiple of 16) and whose training frames are randomly shifted by up to 3 pixels.",
+    pixel_encoder: Literal["spatial", "dense"] = Field(
+        "spatial",
+        description="Pixels: 'spatial' = TD-MPC2's encoder, whose last conv features are the "
+        "latent (latent_dim a multiple of 16) and whose training frames are randomly shifted "
+        "by up to 3 pixels; 'dense' = 4 stride-2 convs and a linear layer to the latent (its "
+        "latents collapse onto one code: benchmarks/pixel_latents.py).",
     )
     episodic: bool = Field(
         False,
