@@ -31,7 +31,8 @@ actor:
   # 3e-4 (the default) balanced and then fell for good: screened with env.obs=state, seed 0
   # reached 995.8 at 2,000 steps and 2.0 at 3,000 (8,000 steps: never back above 33);
   # 1e-4 reached 1000 at 6,000 and stayed between 128 and 1000; 1e-4 with the symlog
-  # critic: 1000 at 8,000 (seed 0) and 5,000-7,000 (seed 1). Unmeasured from pixels.
+  # critic: 1000 at 8,000 (seed 0) and 5,000-7,000 (seed 1). From pixels with these: 500
+  # reached at 9,011 and 17,015 real steps (seeds 0, 1; README, Results).
   actor_lr: 0.0001
   critic_lr: 0.0001
   critic_symlog: true

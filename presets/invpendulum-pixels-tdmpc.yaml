@@ -3,7 +3,7 @@ extends: invpendulum-tdmpc
 target_return: 500
 env:
   obs: pixels
-  action_repeat: 2
+  # action_repeat 1 (inherited): with 2, TD-MPC fell at once on state too (README, Results)
   frame_stack: 3           # one frame shows no velocity; TD-MPC2 stacks 3
 collect:
   seed_steps: 1000
