@@ -174,8 +174,8 @@ def test_sigterm_marks_runs_killed(tmp_path: Path) -> None:
     fitting = lambda runs: any(r.data.tags.get("mbrl.stage") == "fit-model" for r in runs)  # noqa: E731
     experiment = wait_for_runs(client, "sigterm-test", fitting, job)
     job.send_signal(signal.SIGTERM)
-    job.communicate(timeout=120)
-    assert job.returncode == 130
+    _, err = job.communicate(timeout=120)
+    assert job.returncode == 130, err[-2500:]
     runs = client.search_runs([experiment.experiment_id])
     assert runs and {r.info.status for r in runs} == {"KILLED"}
 
