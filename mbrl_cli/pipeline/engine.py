@@ -174,8 +174,12 @@ class Runner:
         if parent is None and self.parent_run_id is not None:
             tags["mlflow.parentRunId"] = self.parent_run_id
         run = self.store.start_run(self.experiment_id, name, parent=parent, tags=tags)
-        run.log_params(flatten_config(self.config))
-        run.log_text(config_yaml(self.config), "config.yaml")
+        try:
+            run.log_params(flatten_config(self.config))
+            run.log_text(config_yaml(self.config), "config.yaml")
+        except BaseException as exc:  # not yet known to the engine: end it here
+            run.finish(KILLED if isinstance(exc, KeyboardInterrupt) else FAILED)
+            raise
         return run
 
     def _stage_run(self, stage: str) -> RunLog:
