@@ -462,6 +462,9 @@ def config_schema() -> None:
 
 
 def _terminated(signum: int, frame: object) -> None:
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one stop is enough: let the runs end
     raise KeyboardInterrupt  # a scheduler's stop (SIGTERM) ends runs as Ctrl-C does
 
 
