@@ -84,12 +84,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    variants = dict(VARIANTS)
-    if args.variant:
-        variants = {}
-        for text in args.variant:
-            name, _, settings = text.partition("=")
-            variants[name] = [s for s in settings.split(",") if s]
+    chosen = (text.partition("=") for text in args.variant)
+    variants = {name: [s for s in settings.split(",") if s] for name, _, settings in chosen}
     config = resolve_config(args.preset, args.override)
     spec = describe_env(config.env)
     rng = np.random.default_rng(config.seed)
@@ -98,7 +94,7 @@ def main() -> None:
         test, _ = collect_steps(env, RandomPolicy(spec.action_dim, rng), args.test_steps, rng)
     results = {
         name: probe(args.preset, [*args.override, *settings], args.updates, train, test)
-        for name, settings in variants.items()
+        for name, settings in (variants or VARIANTS).items()
     }
     print(json.dumps({"preset": args.preset, "overrides": args.override, **results}, indent=2))
 

@@ -223,9 +223,8 @@ class Runner:
                 raise UserError("the pipeline's loop spends no real env steps: check collect.steps")
             first = 0
             self._checkpoint(Position(index, 0))
-            reached = self._first_reach()
-            if self.config.loop.stop_at_target and reached is not None and reached is not False:
-                break
+            if self.config.loop.stop_at_target and self._first_reach() is not None:
+                break  # the validated config names a target, so False cannot come back
 
     # -- checkpoints ----------------------------------------------------------------
     def _run_key(self, run: RunLog) -> str:
