@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import signal
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -462,15 +463,11 @@ def config_schema() -> None:
 
 
 def _terminated(signum: int, frame: object) -> None:
-    import signal
-
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one stop is enough: let the runs end
     raise KeyboardInterrupt  # a scheduler's stop (SIGTERM) ends runs as Ctrl-C does
 
 
 def main(argv: list[str] | None = None) -> Any:
-    import signal
-
     # Ctrl-C must reach the runs (KILLED) even when a parent started us with SIGINT ignored;
     # SIGTERM (timeout, docker stop, Slurm preemption) too, or they would stay RUNNING.
     signal.signal(signal.SIGINT, signal.default_int_handler)
