@@ -12,7 +12,8 @@ from mbrl_cli.config.schema import EnvConfig, ModelConfig
 from mbrl_cli.data.sequences import SequenceSampler
 from mbrl_cli.envs import describe_env, make_env
 from mbrl_cli.models.checkpoint import ModelCheckpoint
-from mbrl_cli.models.layers import ShiftedConvEncoder
+from mbrl_cli.models.layers import ShiftedConvEncoder, SimNorm
+from mbrl_cli.models.tdmpc import TDMPCModel
 from mbrl_cli.policies import RandomPolicy
 from mbrl_cli.stages.dream import open_loop_errors
 from mbrl_cli.stages.rollout import collect_steps
@@ -246,6 +247,35 @@ def test_spatial_pixel_encoder_shifts_training_frames_only() -> None:
     assert encoder(frames).shape == (8, 64)
     with pytest.raises(ValueError, match="multiple of 16"):
         ShiftedConvEncoder(40, 64)
+
+
+def test_simnorm_is_a_softmax_over_each_strided_group() -> None:
+    """Entry i is in group i mod (D/8); a consecutive input (a conv map's neighbouring
+    cells) is regrouped first, so its groups are the consecutive runs of 8; the legacy
+    layout is the consecutive one in place."""
+    torch.manual_seed(0)
+    x = 4 * torch.randn(5, 3, 64)
+    strided = SimNorm(8)(x).view(5, 3, 8, 8)
+    torch.testing.assert_close(strided, torch.softmax(x.view(5, 3, 8, 8), dim=-2))
+    runs = torch.softmax(x.view(5, 3, 8, 8), dim=-1)  # [.., group, member]
+    regrouped = SimNorm(8, consecutive_input=True)(x).view(5, 3, 8, 8)  # [.., member, group]
+    torch.testing.assert_close(regrouped, runs.transpose(-1, -2))
+    legacy = SimNorm(8, consecutive_input=True)
+    legacy.legacy = True
+    torch.testing.assert_close(legacy(x), runs.reshape(x.shape))
+
+
+def test_tdmpc_checkpoint_from_before_strided_simnorm_loads_as_trained() -> None:
+    """A state dict without `simnorm_strided` was trained with consecutive groups."""
+    cfg = ModelConfig(kind="tdmpc", hidden=32, layers=2, latent_dim=16)
+    model = TDMPCModel(cfg, linear_spec())
+    old = {k: v for k, v in model.state_dict().items() if k != "simnorm_strided"}
+    loaded = TDMPCModel(cfg, linear_spec())
+    loaded.load_state_dict(old)
+    simnorms = [m for m in loaded.modules() if isinstance(m, SimNorm)]
+    assert len(simnorms) == 2 and all(m.legacy for m in simnorms)
+    loaded.load_state_dict(model.state_dict())
+    assert not any(m.legacy for m in simnorms)
 
 
 @pytest.mark.parametrize("kind", ["mlp", "tdmpc", "rssm"])

@@ -58,13 +58,15 @@ class TDMPCModel(WorldModel):
         self.pixels = spec.is_pixels
         hidden = [cfg.hidden] * max(cfg.layers - 1, 1)
         latent, act = cfg.latent_dim, spec.action_dim
-        if self.pixels and tc.pixel_encoder == "spatial":
+        spatial = self.pixels and tc.pixel_encoder == "spatial"
+        if spatial:
             body: nn.Module = ShiftedConvEncoder(latent, spec.obs_shape[0], spec.obs_shape[-1])
         elif self.pixels:
             body = ConvEncoder(32, latent, spec.obs_shape[0], spec.obs_shape[-1])
         else:
             body = mlp([spec.obs_shape[0], *hidden, latent], nn.SiLU, norm=True)
-        self.encoder = nn.Sequential(body, SimNorm(tc.simnorm_group))
+        # A conv map's groups are neighbouring cells of one channel (consecutive entries).
+        self.encoder = nn.Sequential(body, SimNorm(tc.simnorm_group, consecutive_input=spatial))
         self.dynamics = nn.Sequential(
             mlp([latent + act, *hidden, latent], nn.SiLU, norm=True), SimNorm(tc.simnorm_group)
         )
@@ -83,6 +85,8 @@ class TDMPCModel(WorldModel):
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
         self.register_buffer("obs_std", torch.ones(obs_dim))
         self.register_buffer("obs_stats_fixed", torch.tensor(False))
+        # False in checkpoints from before SimNorm's strided groups: they load as trained.
+        self.register_buffer("simnorm_strided", torch.tensor(True))
         self.has_continue = tc.episodic
         self.end_fraction = tc.end_fraction if tc.episodic else 0.0
         self.termination_head = (
@@ -93,7 +97,12 @@ class TDMPCModel(WorldModel):
         # Checkpoints from before these buffers existed load with "nothing seen yet".
         for name in ("reward_low", "reward_high", "obs_mean", "obs_std", "obs_stats_fixed"):
             state_dict.setdefault(prefix + name, getattr(self, name).clone())
+        state_dict.setdefault(prefix + "simnorm_strided", torch.tensor(False))
         super()._load_from_state_dict(state_dict, prefix, *args)
+        legacy = not bool(self.simnorm_strided)
+        for module in self.modules():
+            if isinstance(module, SimNorm):
+                module.legacy = legacy
 
     # -- pieces ---------------------------------------------------------------------
     def _q_raw(self, z: Tensor, a: Tensor, net: nn.Module | None = None) -> Tensor:
@@ -198,7 +207,8 @@ class TDMPCModel(WorldModel):
             + TERMINATION_COEF * end_loss
             + pi_loss
         ) / horizon
-        spread = targets_z.var(0).mean().clamp_min(1e-8)
+        # Over every target latent of the batch: a batch of one window has a spread too.
+        spread = targets_z.flatten(0, 1).var(0, correction=0).mean().clamp_min(1e-8)
         parts = {"termination_loss": end_loss.item() / horizon} if self.termination_head else {}
         return total, {
             **parts,
