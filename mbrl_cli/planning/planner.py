@@ -117,6 +117,11 @@ class Planner:
         n_sampled = max(cfg.samples - n_prior - 1, 1)
         elites = min(cfg.elites, n_sampled + n_prior + 1)
         evaluations = n_prior * cfg.horizon
+        # The prior's sequences stay the same through the iterations: scored once.
+        prior_scores = None
+        if prior is not None:
+            prior_scores = self.scorer(latent, prior).total
+            evaluations += n_prior * cfg.horizon
         best_score = torch.tensor(float("-inf"))
         best_actions = mean
         for _ in range(iterations):
@@ -126,12 +131,13 @@ class Planner:
             sampled = (mean[:, None] + std[:, None] * noise).clamp(-1, 1)
             # The current mean is a candidate too: with a warm start it is last step's
             # plan, shifted, and usually close to the answer already (iCEM's retention).
-            candidates = [sampled, mean[:, None].clamp(-1, 1)]
+            fresh = torch.cat([sampled, mean[:, None].clamp(-1, 1)], dim=1)
+            scores = self.scorer(latent, fresh).total
+            evaluations += fresh.shape[1] * cfg.horizon
+            actions = fresh
             if prior is not None:
-                candidates.insert(0, prior)
-            actions = torch.cat(candidates, dim=1)
-            scores = self.scorer(latent, actions).total
-            evaluations += actions.shape[1] * cfg.horizon
+                actions = torch.cat([prior, fresh], dim=1)
+                scores = torch.cat([prior_scores, scores])
             top_scores, top = scores.topk(elites)
             elite_actions = actions[:, top]  # [H, E, A]
             if cfg.method == "mppi":
