@@ -80,6 +80,25 @@ def test_warm_start_reduces_the_iterations_needed(method: str) -> None:
     assert warm < 0.6 * cold
 
 
+def test_policy_prior_candidates_are_scored_once_and_kept_in_every_iteration() -> None:
+    """A prior that proposes the optimum wins where narrow sampling cannot reach it; its
+    sequences do not change through the iterations, so they cost one scoring."""
+    drift = torch.tensor([0.8, -0.6])
+
+    def reward(x, u):
+        return -((u - drift) ** 2).sum(-1)
+
+    model = KnownModel(2, reward)
+    cfg = PlanConfig(method="cem", horizon=3, iterations=3, samples=64, elites=8,
+                     policy_samples=4, discount=1.0, max_std=0.1)  # fmt: skip
+    prior = lambda z: drift.expand(z.shape[0], -1)  # noqa: E731
+    torch.manual_seed(0)
+    plan = Planner(cfg, TrajectoryScorer(model, 1.0, None, False), prior, 2).plan(torch.zeros(2))
+    torch.testing.assert_close(plan.actions, drift.expand(3, -1))
+    # prior rollout + its one scoring + 3 x (59 sampled + the mean) + the chosen plan
+    assert plan.model_evaluations == (4 + 4 + 3 * 60 + 1) * 3
+
+
 def _run_closed_loop(model: KnownModel, use_value: bool, steps: int = 12) -> float:
     torch.manual_seed(0)
     cfg = PlanConfig(horizon=3, iterations=6, samples=256, elites=32, policy_samples=0,
