@@ -1,0 +1,128 @@
+"""How fast each planning preset chooses an action on this machine; prints one JSON object.
+
+    python benchmarks/plan_speed.py [--presets pendulum-tdmpc,invpendulum-pixels-tdmpc]
+        [--threads 1] [--actions 30]
+
+The preset's model and planner are built as its pipeline builds them (untrained: the
+cost of a plan depends on the shapes, not the weights) and act on one real observation
+of its task, so a figure includes the encoding and the planner's Python, as
+`plan/ms_per_action` in a run does, without the env step or training in between.
+
+Milliseconds depend on the CPU: the same preset planned 2-3x faster on one machine of
+this project than on another. So beside them it prints the matmul work of one action
+(GFLOP, counted by torch's FlopCounterMode) and the rate this machine reaches on a
+matmul of the planner's shape: `gflop_per_action / gemm_gflops` is the least time any
+implementation of that plan could take here, and what 20 Hz would ask of a CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from mbrl_cli.config import resolve_config
+from mbrl_cli.envs import make_env
+from mbrl_cli.models import build_model
+from mbrl_cli.policies.latent import PlanningPolicy
+
+PLANNING_PRESETS = (
+    "pendulum-tdmpc",
+    "pendulum-pets",
+    "invpendulum-tdmpc",
+    "reacher-tdmpc",
+    "fetchreach-tdmpc",
+    "invpendulum-pixels-tdmpc",
+)
+CAMERA_MS = 50.0  # 20 Hz, the rate of the camera
+
+
+def gemm_gflops(repeats: int = 200) -> float:
+    """This machine's rate on a planner-shaped matmul (256 candidates x 512 -> 512)."""
+    x, w, b = torch.randn(256, 512), torch.randn(512, 512), torch.randn(512)
+    for _ in range(10):
+        torch.addmm(b, x, w)
+    started = time.perf_counter()
+    for _ in range(repeats):
+        torch.addmm(b, x, w)
+    seconds = (time.perf_counter() - started) / repeats
+    return 2 * 256 * 512 * 512 / seconds / 1e9
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def time_preset(name: str, actions: int) -> dict:
+    config = resolve_config(name)
+    with make_env(config.env) as env:
+        spec = env.describe()
+        obs, info = env.reset(seed=config.seed)
+    torch.manual_seed(config.seed)
+    model = build_model(config.model, spec)
+    policy = PlanningPolicy(model, config.plan, None, np.random.default_rng(config.seed))
+    policy.reset()
+    for _ in range(3):  # warm-up: allocator and thread pool
+        policy.act(obs, info, explore=False)
+    with FlopCounterMode(display=False) as counter:
+        policy.act(obs, info, explore=False)
+    seconds = []
+    for _ in range(actions):
+        started = time.perf_counter()
+        policy.act(obs, info, explore=False)
+        seconds.append(time.perf_counter() - started)
+    ms = sorted(1000 * s for s in seconds)
+    median = statistics.median(ms)
+    return {
+        "ms_per_action": round(median, 1),
+        "ms_p90": round(ms[int(0.9 * (len(ms) - 1))], 1),
+        "actions_per_second": round(1000 / median, 1),
+        "within_camera_rate": median <= CAMERA_MS,
+        "gflop_per_action": round(counter.get_total_flops() / 1e9, 3),
+        "plan": {
+            "samples": config.plan.samples,
+            "iterations": config.plan.iterations,
+            "horizon": config.plan.horizon,
+        },
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--presets", default=",".join(PLANNING_PRESETS))
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--actions", type=int, default=30, help="timed actions per preset")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    rate = gemm_gflops()
+    presets = {}
+    for name in args.presets.split(","):
+        result = time_preset(name, args.actions)
+        result["floor_ms"] = round(1000 * result["gflop_per_action"] / rate, 1)
+        presets[name] = result
+    report = {
+        "threads": args.threads,
+        "cpu": _cpu_name(),
+        "torch": torch.__version__,
+        "gemm_gflops": round(rate, 1),
+        "camera_ms": CAMERA_MS,
+        "presets": presets,
+    }
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
