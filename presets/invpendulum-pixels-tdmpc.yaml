@@ -16,7 +16,7 @@ model:
   batch_size: 64
   updates: 250
 plan:
-  samples: 256             # 107 ms per action on 1 CPU thread, 63 on 2: slower than 20 Hz (README)
+  samples: 256             # 7.5 GFLOP per action: 63-189 ms on 2 CPU threads, slower than 20 Hz (README)
   elites: 32
   iterations: 4
 evaluate:
