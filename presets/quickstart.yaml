@@ -3,4 +3,4 @@ extends: pendulum-pets
 loop:
   env_steps: 600
 evaluate:
-  every: 100000            # evaluate once, at the end
+  in_loop: false           # evaluate once, at the end

@@ -41,6 +41,7 @@ from tests.conftest import running_runs
         (["run", "pendulum-pets", "plan.use_value=true"], "plan.use_value"),
         (["run", "quickstart", "plan.elites=999"], "plan.elites"),
         (["run", "quickstart", "device=tpu"], "device"),
+        (["run", "quickstart", "loop.stop_at_target=true"], "evaluate.in_loop"),
         (["run", "quickstart", "model.goal_relabel=0.8"], "model.goal_relabel needs a goal task"),
         (["config", "show", "quickstart", "env.obs=depth"], "env.obs"),
     ],

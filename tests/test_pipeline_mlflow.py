@@ -200,13 +200,28 @@ def test_same_seed_gives_identical_metrics(cli, client, seed) -> None:
     assert first["metrics"] == second["metrics"]
 
 
+def test_quickstart_evaluates_only_after_its_loop(cli, client) -> None:
+    """`evaluate.in_loop=false`: no evaluation in the loop's passes (at 200 and 300 real
+    steps), only the final one; what the demo spends its minutes on is learning."""
+    result = cli(
+        "run", "quickstart", *TINY, "loop.env_steps=400", "collect.steps=100", "--json"
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    parent = client.get_run(json.loads(result.stdout)["run_id"])
+    evaluate = next(c for c in _children(client, parent) if c.data.tags["mbrl.stage"] == "evaluate")
+    history = client.get_metric_history(evaluate.info.run_id, "eval/return_mean")
+    assert [m.step for m in history] == [400]
+    assert parent.data.metrics["final/real_steps"] == 400
+
+
 def test_stop_at_target_ends_the_loop_at_the_first_reach(cli, client) -> None:
     """A benchmark spends nothing past the target: evaluated every pass against a target
     any policy reaches, the loop stops after its first pass (200 seed + 100 loop steps of
     a 1,000-step budget), and the steps to target are the same as without stopping."""
     result = cli(
         "run", "quickstart", *TINY, "loop.env_steps=1000", "collect.steps=100",
-        "evaluate.every=1", "target_return=-100000", "loop.stop_at_target=true", "--json",
+        "evaluate.every=1", "evaluate.in_loop=true", "target_return=-100000",
+        "loop.stop_at_target=true", "--json",
     )  # fmt: skip
     assert result.exit_code == 0, result.output
     parent = client.get_run(json.loads(result.stdout)["run_id"])

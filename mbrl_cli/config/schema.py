@@ -57,6 +57,11 @@ class EvaluateConfig(Section):
     every: int = Field(
         0, ge=0, description="Inside a loop: evaluate every this many real steps (0: each pass)."
     )
+    in_loop: bool = Field(
+        True,
+        description="Evaluate inside a pipeline's loop; off: only the evaluations outside it "
+        "(the final one), which a short demo spends its time on.",
+    )
     video: bool = Field(False, description="Log a GIF of the first evaluation episode.")
     video_fps: int = Field(20, ge=1, le=60)
 
@@ -249,4 +254,6 @@ class RunConfig(Section):
     def _stop_needs_a_target(self) -> RunConfig:
         if self.loop.stop_at_target and self.target_return is None and self.target_success is None:
             raise ValueError("loop.stop_at_target needs target_return or target_success")
+        if self.loop.stop_at_target and not self.evaluate.in_loop:
+            raise ValueError("loop.stop_at_target needs evaluate.in_loop: the loop stops on one")
         return self

@@ -53,6 +53,7 @@ class StageContext:
     env: Callable[[str], MbrlEnv]
     device: Any
     stage: str
+    in_loop: bool = False  # run by a loop block, not once
 
     def produce(self, name: str, value: Any) -> None:
         """Hands an output to later stages in memory; it is logged as artifact `name`."""

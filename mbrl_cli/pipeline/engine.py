@@ -215,7 +215,7 @@ class Runner:
         while first > 0 or self.state.env_steps < budget:
             before = self.state.env_steps
             for inner in range(first, len(loop.steps)):
-                self._run_step(loop.steps[inner])
+                self._run_step(loop.steps[inner], in_loop=True)
                 if inner + 1 < len(loop.steps):
                     self._maybe_checkpoint(Position(index, inner + 1))
             self.state.iteration += 1
@@ -286,7 +286,7 @@ class Runner:
         run.set_tags({cache.REUSED_TAG: hit_id})
         run.log_metrics(dict(hit.data.metrics), self.state.env_steps)
 
-    def _run_step(self, step: StageStep, *, cacheable: bool = False) -> None:
+    def _run_step(self, step: StageStep, *, cacheable: bool = False, in_loop: bool = False) -> None:
         key = self._cache_key(step) if cacheable else None
         if key is not None and self.reuse:
             hit = self._find_cached(key)
@@ -306,6 +306,7 @@ class Runner:
             env=self._env,
             device=self.device,
             stage=step.stage,
+            in_loop=in_loop,
         )
         stage.run(ctx)
         self._failing = None

@@ -13,6 +13,8 @@ from mbrl_cli.video import save_gif
 
 
 def _due(ctx: StageContext) -> bool:
+    if ctx.in_loop and not ctx.config.evaluate.in_loop:
+        return False
     last = ctx.state.last_evaluation
     if last is None or ctx.args.get("final", False):
         return last is None or last.env_steps != ctx.state.env_steps
