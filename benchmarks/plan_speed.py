@@ -11,8 +11,9 @@ of its task, so a figure includes the encoding and the planner's Python, as
 Milliseconds depend on the CPU: the same preset planned 2-3x faster on one machine of
 this project than on another. So beside them it prints the matmul work of one action
 (GFLOP, counted by torch's FlopCounterMode) and the rate this machine reaches on a
-matmul of the planner's shape: `gflop_per_action / gemm_gflops` is the least time any
-implementation of that plan could take here, and what 20 Hz would ask of a CPU.
+matmul of the planner's shape: `gflop_per_action / gemm_gflops` (`floor_ms`) is the time
+the plan's matmuls alone take at that rate, about the least any implementation could take
+here, and `gflop_per_action` x 20 is what 20 Hz asks of a CPU.
 """
 
 from __future__ import annotations
