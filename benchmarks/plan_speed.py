@@ -27,6 +27,7 @@ import time
 import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
+from world_models import matmul_gflops  # this folder, on sys.path when run as a script
 
 from mbrl_cli.config import resolve_config
 from mbrl_cli.envs import make_env
@@ -42,18 +43,6 @@ PLANNING_PRESETS = (
     "invpendulum-pixels-tdmpc",
 )
 CAMERA_MS = 50.0  # 20 Hz, the rate of the camera
-
-
-def gemm_gflops(repeats: int = 200) -> float:
-    """This machine's rate on a planner-shaped matmul (256 candidates x 512 -> 512)."""
-    x, w, b = torch.randn(256, 512), torch.randn(512, 512), torch.randn(512)
-    for _ in range(10):
-        torch.addmm(b, x, w)
-    started = time.perf_counter()
-    for _ in range(repeats):
-        torch.addmm(b, x, w)
-    seconds = (time.perf_counter() - started) / repeats
-    return 2 * 256 * 512 * 512 / seconds / 1e9
 
 
 def _cpu_name() -> str:
@@ -108,7 +97,7 @@ def main() -> None:
     parser.add_argument("--actions", type=int, default=30, help="timed actions per preset")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    rate = gemm_gflops()
+    rate = matmul_gflops(256, 512, 512, repeats=200)  # the planner's shape: 256 candidates
     presets = {}
     for name in args.presets.split(","):
         result = time_preset(name, args.actions)

@@ -29,13 +29,16 @@ from mbrl_cli.stages.rollout import collect_steps
 CPU = torch.device("cpu")
 
 
-def matmul_gflops(n: int = 1024, repeats: int = 20) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
+def matmul_gflops(
+    rows: int = 1024, inner: int = 1024, cols: int = 1024, repeats: int = 20
+) -> float:
+    """This machine's float32 rate on one [rows, inner] @ [inner, cols] matmul shape."""
+    a, b = torch.randn(rows, inner), torch.randn(inner, cols)
     a @ b
     started = time.perf_counter()
     for _ in range(repeats):
         a @ b
-    return 2 * n**3 * repeats / (time.perf_counter() - started) / 1e9
+    return 2 * rows * inner * cols * repeats / (time.perf_counter() - started) / 1e9
 
 
 def linear_flops(model: torch.nn.Module) -> int:
