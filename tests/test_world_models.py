@@ -83,6 +83,23 @@ def test_spectral_norm_lowers_the_smoothness_figure(pendulum_data) -> None:
     assert figures[True] < figures[False]
 
 
+def test_smoothness_figure_is_the_mean_largest_singular_value_of_each_jacobian() -> None:
+    """Against torch's own Jacobian, sample by sample and member by member."""
+    torch.manual_seed(0)
+    cfg = ModelConfig(kind="mlp", hidden=32, layers=2, mlp={"ensemble": 3})
+    model = ModelCheckpoint.fresh(cfg, linear_spec(), CPU).model
+    states, actions = torch.randn(4, 2), torch.rand(4, 1) * 2 - 1
+    expected = []
+    for x in model._inputs(states, actions):
+        for member in range(3):
+            jac = torch.autograd.functional.jacobian(
+                lambda v, m=member: model.net(v.expand(3, 1, -1))[m, 0, :-1], x
+            )
+            expected.append(torch.linalg.matrix_norm(jac, ord=2))
+    figure = model.jacobian_spectral_norm(states, actions)
+    assert figure == pytest.approx(float(torch.stack(expected).mean()), rel=1e-5)
+
+
 def test_tdmpc_consistency_loss_falls(pendulum_data) -> None:
     spec, episodes = pendulum_data
     torch.manual_seed(0)

@@ -102,17 +102,23 @@ class StateDynamicsModel(WorldModel):
 
     def jacobian_spectral_norm(self, states: Tensor, actions: Tensor) -> float:
         """Mean over samples of the largest singular value of d(normalized delta)/d(input),
-        averaged over members: the lecture's 'accurate but too jagged to control' figure."""
-        from torch.func import jacrev, vmap
+        averaged over members: the lecture's 'accurate but too jagged to control' figure.
 
+        Each sample's output depends on its own input only, so row s of every sample's
+        Jacobian is one backward pass of output s summed over the batch: S passes in all
+        (a vmap of jacrev over the samples took seconds per fit)."""
         was_training = self.training
         self.eval()
         inputs = self._inputs(states, actions).detach()
-
-        def member_outputs(x: Tensor) -> Tensor:
-            return self.net(x.expand(self.members, 1, -1))[:, 0, :-1]  # [E, S]
-
-        jac = vmap(jacrev(member_outputs))(inputs)  # [B, E, S, S+A]
+        x = inputs.expand(self.members, -1, -1).clone().requires_grad_(True)  # [E, B, S+A]
+        with torch.enable_grad():
+            out = self.net(x)[..., :-1]  # [E, B, S]
+            size = out.shape[-1]
+            rows = [
+                torch.autograd.grad(out[..., s].sum(), x, retain_graph=s < size - 1)[0]
+                for s in range(size)
+            ]
+        jac = torch.stack(rows, dim=-2)  # [E, B, S, S+A]
         norms = torch.linalg.matrix_norm(jac, ord=2)
         self.train(was_training)
-        return float(norms.detach().mean())
+        return float(norms.mean())
