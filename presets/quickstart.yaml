@@ -4,3 +4,4 @@ loop:
   env_steps: 600
 evaluate:
   in_loop: false           # evaluate once, at the end
+  batched: true            # its 5 episodes side by side: one batched plan per step

@@ -183,3 +183,45 @@ def test_symlog_critic_learns_a_value_of_100_in_reward_units() -> None:
         with torch.no_grad():
             values[symlog_critic] = float(agent.critic(starts).mean())
     assert values[True] == pytest.approx(100.0, rel=0.03) and values[False] < 90, values
+
+
+def test_a_batch_of_starts_gets_each_start_its_own_optimum() -> None:
+    """Episodes side by side: one batched plan, one sampling distribution per row."""
+    model = KnownModel(2, quadratic_reward)
+    starts = torch.tensor([[0.0, 0.0], [0.5, 0.2], [0.1, -0.5]])
+    optima = [_optimum(model, start, horizon=3) for start in starts]
+    assert all(actions.abs().max() < 1 for actions, _ in optima)  # interior optima
+    assert (optima[1][0][0] - optima[2][0][0]).abs().min() > 0.3  # the rows really differ
+    cfg = PlanConfig(method="mppi", horizon=3, iterations=12, samples=512, elites=32,
+                     policy_samples=0, discount=1.0, min_std=0.01)  # fmt: skip
+    torch.manual_seed(0)
+    planner = Planner(cfg, TrajectoryScorer(model, 1.0, None, False), None, 2)
+    plans = planner.plan_batch(starts)
+    for plan, (best_actions, best_score) in zip(plans, optima, strict=True):
+        torch.testing.assert_close(plan.actions[0], best_actions[0], atol=0.05, rtol=0)
+        assert plan.imagined_return == pytest.approx(best_score, abs=0.01)
+
+
+def test_rows_kept_after_episodes_end_keep_their_own_warm_start() -> None:
+    """Rows whose optima point opposite ways; after the middle episode ends, the two left
+    warm-start from their own previous plans: one narrow iteration then suffices."""
+    drift = torch.tensor([0.8, -0.6])
+
+    def reward(x, u):  # the optimum is +drift where x0 > 0 and -drift where x0 < 0
+        side = torch.sign(x[:, :1])
+        return -((u - side * drift) ** 2).sum(-1)
+
+    model = KnownModel(2, reward)
+    cfg = PlanConfig(method="mppi", horizon=3, iterations=10, samples=256, elites=32,
+                     policy_samples=0, discount=1.0, min_std=0.01, max_std=0.3)  # fmt: skip
+    torch.manual_seed(0)
+    planner = Planner(cfg, TrajectoryScorer(model, 1.0, None, False), None, 2)
+    starts = torch.tensor([[1.0, 0.0], [2.0, 0.0], [-1.0, 0.0]])
+    planner.plan_batch(starts)
+    planner.keep(torch.tensor([0, 2]))
+    plans = planner.plan_batch(starts[[0, 2]], iterations=1)
+    torch.testing.assert_close(plans[0].actions[0], drift, atol=0.1, rtol=0)
+    torch.testing.assert_close(plans[1].actions[0], -drift, atol=0.1, rtol=0)
+    planner.reset()  # cold, the same single iteration stays far from the optimum
+    cold = planner.plan_batch(starts[[0, 2]], iterations=1)
+    assert (cold[0].actions[0] - drift).abs().max() > 0.3

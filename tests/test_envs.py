@@ -107,3 +107,47 @@ def test_frame_stack_without_pixels_is_a_user_error() -> None:
 def test_pixels_on_a_non_mujoco_task_is_a_user_error() -> None:
     with pytest.raises(UserError, match="env.obs=pixels"):
         describe_env(EnvConfig(id="Pendulum-v1", obs="pixels"))
+
+
+class _RecordingRandomPolicy:
+    """Random actions, batched; remembers the batch sizes it was asked for."""
+
+    def __init__(self) -> None:
+        self.rng = np.random.default_rng(0)
+        self.batch_sizes: list[int] = []
+        self.kept: list[list[int]] = []
+
+    def reset(self) -> None:
+        pass
+
+    def act_batch(self, obs: np.ndarray, *, explore: bool) -> np.ndarray:
+        self.batch_sizes.append(len(obs))
+        return self.rng.uniform(-1, 1, size=(len(obs), 1)).astype(np.float32)
+
+    def keep(self, rows: np.ndarray) -> None:
+        self.kept.append(rows.tolist())
+
+
+def test_episodes_side_by_side_route_each_action_to_its_own_env() -> None:
+    """InvertedPendulum under random actions falls at different times: an ended episode
+    leaves the batch, and each recorded episode replays exactly in a fresh env."""
+    from mbrl_cli.stages.rollout import run_episodes_side_by_side
+
+    cfg = EnvConfig(id="InvertedPendulum-v5")
+    envs = [make_env(cfg) for _ in range(4)]
+    policy = _RecordingRandomPolicy()
+    results = run_episodes_side_by_side(envs, policy, [10, 11, 12, 13], explore=False)
+    lengths = [len(r.episode["actions"]) for r in results]
+    assert len(set(lengths)) > 1  # they really ended apart
+    assert policy.batch_sizes[0] == 4 and policy.batch_sizes[-1] == 1
+    assert len(policy.batch_sizes) == max(lengths)
+    for seed, result in zip([10, 11, 12, 13], results, strict=True):
+        assert result.episode["terminated"][-1] and result.env_steps == len(
+            result.episode["actions"]
+        )
+        with make_env(cfg) as env:
+            obs, _ = env.reset(seed=seed)
+            replayed = [obs] + [env.step(a)[0] for a in result.episode["actions"]]
+        np.testing.assert_allclose(np.stack(replayed), result.episode["observations"])
+    for env in envs:
+        env.close()

@@ -29,5 +29,10 @@ def test_quickstart_learns_pendulum_and_beats_random(cli, client) -> None:
     assert set(stages) == {"collect", "fit-model", "evaluate"}
     history = client.get_metric_history(stages["collect"].info.run_id, "collect/return_mean")
     assert [m.step for m in history] == [200, 400, 600]  # steps are real env steps
-    assert stages["evaluate"].data.metrics["plan/ms_per_action"] > 0
+    # Collection plans one step at a time (its latency); the evaluation's three episodes
+    # run side by side, one batched plan per step.
+    assert stages["collect"].data.metrics["plan/ms_per_action"] > 0
+    evaluated = stages["evaluate"].data.metrics
+    assert evaluated["plan/ms_per_step"] > 0 and "plan/ms_per_action" not in evaluated
+    assert evaluated["plan/episodes_per_step"] == 3
     assert running_runs(client) == []

@@ -62,6 +62,12 @@ class EvaluateConfig(Section):
         description="Evaluate inside a pipeline's loop; off: only the evaluations outside it "
         "(the final one), which a short demo spends its time on.",
     )
+    batched: bool = Field(
+        False,
+        description="Run the episodes side by side, the policy acting for all of them in one "
+        "batched call per step (a planner: about 2x the throughput on 2 cores). The random "
+        "draws differ from one episode at a time, so returns differ within noise.",
+    )
     video: bool = Field(False, description="Log a GIF of the first evaluation episode.")
     video_fps: int = Field(20, ge=1, le=60)
 

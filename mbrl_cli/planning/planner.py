@@ -54,14 +54,22 @@ class TrajectoryScorer:
 
     def __call__(self, latent: Tensor, actions: Tensor, keep_latents: bool = False) -> Scored:
         """latent [D], actions [H, N, A] -> scores [N] (and latents [N, H+1, D])."""
-        horizon, count = actions.shape[:2]
-        z = latent.expand(count, -1)
-        rewards = torch.zeros(count, device=latent.device)
-        alive = torch.ones(count, device=latent.device)
+        scored = self.score_batch(latent[None], actions[:, None], keep_latents)
+        latents = scored.latents[0] if scored.latents is not None else None
+        return Scored(scored.total[0], scored.rewards[0], latents)
+
+    def score_batch(self, latents: Tensor, actions: Tensor, keep_latents: bool = False) -> Scored:
+        """latents [B, D], actions [H, B, N, A] -> scores [B, N]: the N sequences of each
+        of B starts, all in one model call per horizon step."""
+        horizon, batch, count = actions.shape[:3]
+        z = latents[:, None].expand(batch, count, -1).reshape(batch * count, -1)
+        flat_actions = actions.reshape(horizon, batch * count, -1)
+        rewards = torch.zeros(batch * count, device=latents.device)
+        alive = torch.ones(batch * count, device=latents.device)
         path = [z] if keep_latents else None
         ends = self.model.has_continue  # skip the all-ones product for models without the head
         for t in range(horizon):
-            z, reward = self.model.imagine_step(z, actions[t])
+            z, reward = self.model.imagine_step(z, flat_actions[t])
             rewards = rewards + (self.discount**t) * (alive * reward if ends else reward)
             if ends:
                 alive = alive * self.model.continue_prob(z)
@@ -70,11 +78,19 @@ class TrajectoryScorer:
         total = rewards
         if self.value is not None:
             total = rewards + (self.discount**horizon) * alive * self.value(z)
-        return Scored(total, rewards, torch.stack(path, 1) if path is not None else None)
+        kept = None
+        if path is not None:
+            kept = torch.stack(path, 1).reshape(batch, count, horizon + 1, -1)
+        return Scored(total.reshape(batch, count), rewards.reshape(batch, count), kept)
 
 
 class Planner:
-    """Re-plans at every step; keeps the previous mean to warm-start the next one."""
+    """Re-plans at every step; keeps the previous mean to warm-start the next one.
+
+    It plans for a batch of B latents at once (episodes run side by side), each with its
+    own sampling distribution and warm start; one latent is the batch of one, and draws
+    the same random numbers as a batch of one.
+    """
 
     def __init__(self, cfg: PlanConfig, scorer: TrajectoryScorer, prior: PriorFn | None,
                  action_dim: int, generator: torch.Generator | None = None) -> None:  # fmt: skip
@@ -83,82 +99,109 @@ class Planner:
         self.prior = prior if cfg.policy_samples > 0 else None
         self.action_dim = action_dim
         self.generator = generator
-        self._previous_mean: Tensor | None = None
+        self._previous_mean: Tensor | None = None  # [B, H, A]
 
     def reset(self) -> None:
         self._previous_mean = None
 
-    def _prior_sequences(self, latent: Tensor) -> Tensor:
-        """Action sequences from rolling the policy prior through the model: [H, Np, A]."""
-        z = latent.expand(self.cfg.policy_samples, -1)
+    def keep(self, rows: Tensor) -> None:
+        """Carry on with these rows of the batch only (the others' episodes ended)."""
+        if self._previous_mean is not None:
+            self._previous_mean = self._previous_mean[rows]
+
+    def _prior_sequences(self, latents: Tensor) -> Tensor:
+        """Action sequences from rolling the policy prior through the model: [H, B, Np, A]."""
+        batch, count = latents.shape[0], self.cfg.policy_samples
+        z = latents[:, None].expand(batch, count, -1).reshape(batch * count, -1)
         actions = []
         for _ in range(self.cfg.horizon):
             action = self.prior(z)
             actions.append(action)
             z, _ = self.scorer.model.imagine_step(z, action)
-        return torch.stack(actions)
+        return torch.stack(actions).reshape(self.cfg.horizon, batch, count, -1)
 
-    def _initial_mean(self, device: torch.device) -> Tensor:
-        mean = torch.zeros(self.cfg.horizon, self.action_dim, device=device)
-        if self.cfg.warm_start and self._previous_mean is not None:
-            mean[:-1] = self._previous_mean[1:]
+    def _initial_mean(self, batch: int, device: torch.device) -> Tensor:
+        mean = torch.zeros(batch, self.cfg.horizon, self.action_dim, device=device)
+        previous = self._previous_mean
+        if self.cfg.warm_start and previous is not None and previous.shape[0] == batch:
+            mean[:, :-1] = previous[:, 1:]
         return mean
 
     @torch.no_grad()
     def plan(self, latent: Tensor, *, record: bool = False, iterations: int | None = None) -> Plan:
         """latent [D] -> the plan; `iterations` overrides the config (tests of warm start)."""
+        return self.plan_batch(latent[None], record=record, iterations=iterations)[0]
+
+    @torch.no_grad()
+    def plan_batch(
+        self, latents: Tensor, *, record: bool = False, iterations: int | None = None
+    ) -> list[Plan]:
+        """latents [B, D] -> one plan per row; `record` keeps imagined paths (B = 1 only)."""
         cfg = self.cfg
-        device = latent.device
+        device = latents.device
+        batch = latents.shape[0]
+        rows = torch.arange(batch, device=device)
         iterations = iterations or cfg.iterations
-        mean = self._initial_mean(device)
+        mean = self._initial_mean(batch, device)  # [B, H, A]
         std = torch.full_like(mean, cfg.max_std)
-        prior = self._prior_sequences(latent) if self.prior is not None else None
-        n_prior = 0 if prior is None else prior.shape[1]
+        prior = self._prior_sequences(latents) if self.prior is not None else None
+        n_prior = 0 if prior is None else prior.shape[2]
         n_sampled = max(cfg.samples - n_prior - 1, 1)
         elites = min(cfg.elites, n_sampled + n_prior + 1)
         evaluations = n_prior * cfg.horizon
         # The prior's sequences stay the same through the iterations: scored once.
         prior_scores = None
         if prior is not None:
-            prior_scores = self.scorer(latent, prior).total
+            prior_scores = self.scorer.score_batch(latents, prior).total
             evaluations += n_prior * cfg.horizon
-        best_score = torch.tensor(float("-inf"))
+        best_scores = torch.full((batch,), float("-inf"), device=device)
         best_actions = mean
         for _ in range(iterations):
             noise = torch.randn(
-                cfg.horizon, n_sampled, self.action_dim, device=device, generator=self.generator
-            )
-            sampled = (mean[:, None] + std[:, None] * noise).clamp(-1, 1)
+                batch, cfg.horizon, n_sampled, self.action_dim, device=device,
+                generator=self.generator,
+            )  # fmt: skip
+            sampled = (mean[:, :, None] + std[:, :, None] * noise).clamp(-1, 1)
             # The current mean is a candidate too: with a warm start it is last step's
             # plan, shifted, and usually close to the answer already (iCEM's retention).
-            fresh = torch.cat([sampled, mean[:, None].clamp(-1, 1)], dim=1)
-            scores = self.scorer(latent, fresh).total
-            evaluations += fresh.shape[1] * cfg.horizon
+            fresh = torch.cat([sampled, mean[:, :, None].clamp(-1, 1)], dim=2)
+            fresh = fresh.transpose(0, 1)  # [H, B, N, A], as the scorer takes them
+            scores = self.scorer.score_batch(latents, fresh).total  # [B, N]
+            evaluations += fresh.shape[2] * cfg.horizon
             actions = fresh
             if prior is not None:
-                actions = torch.cat([prior, fresh], dim=1)
-                scores = torch.cat([prior_scores, scores])
-            top_scores, top = scores.topk(elites)
-            elite_actions = actions[:, top]  # [H, E, A]
+                actions = torch.cat([prior, fresh], dim=2)
+                scores = torch.cat([prior_scores, scores], dim=1)
+            top_scores, top = scores.topk(elites, dim=1)  # [B, E]
+            elite_actions = actions[:, rows[:, None], top].transpose(0, 1)  # [B, H, E, A]
             if cfg.method == "mppi":
-                weights = torch.softmax(cfg.temperature * (top_scores - top_scores.max()), 0)
-                new_mean = (weights[None, :, None] * elite_actions).sum(1)
-                var = (weights[None, :, None] * (elite_actions - new_mean[:, None]) ** 2).sum(1)
+                shifted = top_scores - top_scores.max(1, keepdim=True).values
+                weights = torch.softmax(cfg.temperature * shifted, 1)[:, None, :, None]
+                new_mean = (weights * elite_actions).sum(2)
+                var = (weights * (elite_actions - new_mean[:, :, None]) ** 2).sum(2)
             else:
-                new_mean = elite_actions.mean(1)
-                var = elite_actions.var(1, unbiased=False)
+                new_mean = elite_actions.mean(2)
+                var = elite_actions.var(2, unbiased=False)
             mean = cfg.momentum * mean + (1 - cfg.momentum) * new_mean
             std = var.sqrt().clamp(cfg.min_std, cfg.max_std)
-            if top_scores[0] > best_score:
-                best_score, best_actions = top_scores[0], elite_actions[:, 0]
+            improved = top_scores[:, 0] > best_scores
+            best_scores = torch.where(improved, top_scores[:, 0], best_scores)
+            best_actions = torch.where(
+                improved[:, None, None], elite_actions[:, :, 0], best_actions
+            )
         self._previous_mean = mean
-        chosen = mean if cfg.method == "mppi" else best_actions
-        scored = self.scorer(latent, chosen[:, None], keep_latents=record)
+        chosen = mean if cfg.method == "mppi" else best_actions  # [B, H, A]
+        keep = record and batch == 1
+        scored = self.scorer.score_batch(latents, chosen.transpose(0, 1)[:, :, None], keep)
         evaluations += cfg.horizon
-        plan = Plan(
-            chosen, float(scored.total[0]), float(scored.rewards[0]), evaluations, iterations
-        )
-        if record:
-            plan.chosen_latents = scored.latents[0]
-            plan.candidate_latents = self.scorer(latent, actions[:, :64], keep_latents=True).latents
-        return plan
+        totals, rewards = scored.total[:, 0].tolist(), scored.rewards[:, 0].tolist()
+        plans = [
+            Plan(chosen[b], totals[b], rewards[b], evaluations, iterations) for b in range(batch)
+        ]
+        if keep:
+            plans[0].chosen_latents = scored.latents[0, 0]
+            candidates = actions[:, :, :64]
+            plans[0].candidate_latents = self.scorer.score_batch(latents, candidates, True).latents[
+                0
+            ]
+        return plans

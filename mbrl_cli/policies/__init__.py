@@ -1,6 +1,6 @@
-"""Behaviour policies: whatever acts in an env loop (random now; actors and planners later)."""
+"""Behaviour policies: whatever acts in an env loop (random, planners, trained actors)."""
 
-from mbrl_cli.policies.base import Policy
+from mbrl_cli.policies.base import BatchPolicy, Policy
 from mbrl_cli.policies.random import RandomPolicy
 
-__all__ = ["Policy", "RandomPolicy"]
+__all__ = ["BatchPolicy", "Policy", "RandomPolicy"]

@@ -20,29 +20,40 @@ from mbrl_cli.planning import Plan, Planner, TrajectoryScorer
 
 
 class LatentTracker:
-    """The running latent of the current episode."""
+    """The running latents of the current episodes (one row per episode)."""
 
     def __init__(self, model: WorldModel) -> None:
         self.model = model
-        self.latent: Tensor | None = None
-        self.last_action: Tensor | None = None
+        self.latent: Tensor | None = None  # [B, D]
+        self.last_action: Tensor | None = None  # [B, A]
 
     def reset(self) -> None:
         self.latent = self.last_action = None
 
-    @torch.no_grad()
     def see(self, obs: np.ndarray) -> Tensor:
-        x = torch.as_tensor(obs, device=self.model.device)[None]
+        return self.see_batch(obs[None])[0]
+
+    @torch.no_grad()
+    def see_batch(self, obs: np.ndarray) -> Tensor:
+        """obs [B, ...] -> latents [B, D]."""
+        x = torch.as_tensor(obs, device=self.model.device)
         if self.latent is None or self.last_action is None:
             self.latent = self.model.initial_latent(x)
         else:
             self.latent = self.model.filter_latent(self.latent, self.last_action, x)
-        return self.latent[0]
+        return self.latent
 
     def acted(self, action: np.ndarray) -> None:
-        self.last_action = torch.as_tensor(action, device=self.model.device, dtype=torch.float32)[
-            None
-        ]
+        """The action [A] (or actions [B, A]) just taken, for the next filter step."""
+        action = np.atleast_2d(action)
+        self.last_action = torch.as_tensor(action, device=self.model.device, dtype=torch.float32)
+
+    def keep(self, rows: np.ndarray) -> None:
+        index = torch.as_tensor(rows, device=self.model.device, dtype=torch.long)
+        if self.latent is not None:
+            self.latent = self.latent[index]
+        if self.last_action is not None:
+            self.last_action = self.last_action[index]
 
 
 class _ExplorationNoise:
@@ -82,7 +93,9 @@ class PlanningPolicy:
         self.noise = _ExplorationNoise(exploration_noise, rng)
         self.record = False
         self.recorded: list[Plan] = []
-        self._seconds: list[float] = []
+        self._seconds: list[float] = []  # one decision, one action: the latency
+        self._batch_seconds: list[float] = []  # one batched decision for B episodes
+        self._batch_sizes: list[int] = []
         self._evaluations: list[int] = []
         self._imagined: list[float] = []
 
@@ -104,20 +117,45 @@ class PlanningPolicy:
             self.recorded.append(plan)
         return action
 
+    def act_batch(self, obs: np.ndarray, *, explore: bool) -> np.ndarray:
+        """One batched plan for episodes running side by side: obs [B, ...] -> [B, A]."""
+        started = time.perf_counter()
+        plans = self.planner.plan_batch(self.tracker.see_batch(obs))
+        first = torch.stack([plan.actions[0] for plan in plans]).cpu().numpy()
+        actions = self.noise(first, explore)
+        self.tracker.acted(actions)
+        self._batch_seconds.append(time.perf_counter() - started)
+        self._batch_sizes.append(len(plans))
+        self._evaluations.extend(plan.model_evaluations for plan in plans)
+        self._imagined.extend(plan.imagined_rewards for plan in plans)
+        return actions
+
+    def keep(self, rows: np.ndarray) -> None:
+        self.tracker.keep(rows)
+        self.planner.keep(torch.as_tensor(rows, dtype=torch.long))
+
     def imagined_rewards(self) -> list[float]:
         """Predicted discounted reward sums of the chosen plans, one per action so far."""
         return list(self._imagined)
 
     def metrics(self) -> dict[str, float]:
-        """Planning cost and foresight, averaged since the last call."""
-        if not self._seconds:
+        """Planning cost and foresight, averaged since the last call. `ms_per_action` is
+        the latency of one decision for one episode; a batched decision for B episodes
+        side by side reports its own time (`ms_per_step`), not a share of it, which no
+        single robot could plan in."""
+        if not self._evaluations:
             return {}
         out = {
-            "plan/ms_per_action": 1000 * float(np.mean(self._seconds)),
             "plan/model_evaluations_per_action": float(np.mean(self._evaluations)),
             "plan/imagined_return": float(np.mean(self._imagined)),
         }
-        self._seconds, self._evaluations, self._imagined = [], [], []
+        if self._seconds:
+            out["plan/ms_per_action"] = 1000 * float(np.mean(self._seconds))
+        if self._batch_seconds:
+            out["plan/ms_per_step"] = 1000 * float(np.mean(self._batch_seconds))
+            out["plan/episodes_per_step"] = float(np.mean(self._batch_sizes))
+        self._seconds, self._batch_seconds, self._batch_sizes = [], [], []
+        self._evaluations, self._imagined = [], []
         return out
 
 
@@ -139,6 +177,17 @@ class ActorPolicy:
         action_np = action[0].cpu().numpy().astype(np.float32)
         self.tracker.acted(action_np)
         return action_np
+
+    @torch.no_grad()
+    def act_batch(self, obs: np.ndarray, *, explore: bool) -> np.ndarray:
+        latents = self.tracker.see_batch(obs)
+        actions, _ = self.checkpoint.agent.actor(latents, sample=explore)
+        actions_np = actions.cpu().numpy().astype(np.float32)
+        self.tracker.acted(actions_np)
+        return actions_np
+
+    def keep(self, rows: np.ndarray) -> None:
+        self.tracker.keep(rows)
 
     def metrics(self) -> dict[str, float]:
         return {}

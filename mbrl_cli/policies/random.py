@@ -17,3 +17,9 @@ class RandomPolicy:
 
     def act(self, obs: np.ndarray, info: dict[str, Any], *, explore: bool) -> np.ndarray:
         return self.rng.uniform(-1.0, 1.0, size=self.action_dim).astype(np.float32)
+
+    def act_batch(self, obs: np.ndarray, *, explore: bool) -> np.ndarray:
+        return self.rng.uniform(-1.0, 1.0, size=(len(obs), self.action_dim)).astype(np.float32)
+
+    def keep(self, rows: np.ndarray) -> None:
+        pass

@@ -8,7 +8,7 @@ from mbrl_cli.pipeline.context import StageContext
 from mbrl_cli.pipeline.state import Evaluation
 from mbrl_cli.stages.policies import POLICY_SECTIONS, build_policy, policy_metrics
 from mbrl_cli.stages.registry import register_stage
-from mbrl_cli.stages.rollout import run_episode
+from mbrl_cli.stages.rollout import run_episode, run_episodes_side_by_side
 from mbrl_cli.video import save_gif
 
 
@@ -30,6 +30,7 @@ def _due(ctx: StageContext) -> bool:
         "eval/return_std",
         "eval/success_rate",
         "plan/ms_per_action",
+        "plan/ms_per_step",
     ),
     reads=lambda c: ("evaluate", *POLICY_SECTIONS[c.evaluate.policy]),
 )
@@ -42,12 +43,17 @@ def evaluate(ctx: StageContext) -> None:
     rng = np.random.default_rng([ctx.config.seed, ctx.state.env_steps, 1])
     policy = build_policy(ctx, cfg.policy, rng)
     env = ctx.env("video" if cfg.video else "eval")
-    results = [
-        run_episode(
-            env, policy, seed=cfg.seed + i, explore=False, record_frames=cfg.video and i == 0
+    seeds = [cfg.seed + i for i in range(cfg.episodes)]
+    if cfg.batched and cfg.episodes > 1:
+        envs = [env] + [ctx.env(f"eval-{i}") for i in range(1, cfg.episodes)]
+        results = run_episodes_side_by_side(
+            envs, policy, seeds, explore=False, record_first=cfg.video
         )
-        for i in range(cfg.episodes)
-    ]
+    else:
+        results = [
+            run_episode(env, policy, seed=seed, explore=False, record_frames=cfg.video and i == 0)
+            for i, seed in enumerate(seeds)
+        ]
     returns = np.array([r.total_reward for r in results])
     metrics = {
         "eval/return_mean": float(returns.mean()),

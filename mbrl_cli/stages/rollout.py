@@ -9,7 +9,7 @@ import numpy as np
 
 from mbrl_cli.data import Episodes
 from mbrl_cli.envs import MbrlEnv
-from mbrl_cli.policies import Policy
+from mbrl_cli.policies import BatchPolicy, Policy
 
 SEED_RANGE = 2**31 - 1
 
@@ -29,6 +29,55 @@ class EpisodeResult:
         return float(self.episode["successes"][-1]) if "successes" in self.episode else None
 
 
+class _EpisodeRecorder:
+    """Accumulates one episode's arrays as it runs, in the layout `Episodes` stores."""
+
+    def __init__(self, obs: np.ndarray, info: dict, frame: np.ndarray | None) -> None:
+        self.obs = obs
+        self.per_obs: dict[str, list[np.ndarray]] = {
+            "observations": [obs],
+            "states": [info["state"]],
+        }
+        if "goal" in info:
+            self.per_obs.update(goals=[info["goal"]], achieved=[info["achieved"]])
+        self.actions: list[np.ndarray] = []
+        self.rewards: list[float] = []
+        self.terminated: list[bool] = []
+        self.truncated: list[bool] = []
+        self.successes: list[float] = []
+        self.frames = [frame] if frame is not None else []
+        self.env_steps = 0
+
+    def add(self, action, obs, reward, term, trunc, info, frame: np.ndarray | None) -> None:
+        self.obs = obs
+        self.actions.append(np.asarray(action, dtype=np.float32))
+        self.rewards.append(reward)
+        self.terminated.append(term)
+        self.truncated.append(trunc)
+        self.per_obs["observations"].append(obs)
+        self.per_obs["states"].append(info["state"])
+        if "goal" in info:
+            self.per_obs["goals"].append(info["goal"])
+            self.per_obs["achieved"].append(info["achieved"])
+            self.successes.append(info["success"])
+        if frame is not None:
+            self.frames.append(frame)
+
+    def result(self) -> EpisodeResult:
+        episode = {key: np.stack(values) for key, values in self.per_obs.items()}
+        if self.obs.dtype != np.uint8:  # state tasks: the observation is the state, stored once
+            del episode["states"]
+        episode.update(
+            actions=np.stack(self.actions),
+            rewards=np.asarray(self.rewards, dtype=np.float32),
+            terminated=np.asarray(self.terminated, dtype=bool),
+            truncated=np.asarray(self.truncated, dtype=bool),
+        )
+        if self.successes:
+            episode["successes"] = np.asarray(self.successes, dtype=np.float32)
+        return EpisodeResult(episode, self.env_steps, self.frames)
+
+
 def run_episode(
     env: MbrlEnv,
     policy: Policy,
@@ -42,46 +91,52 @@ def run_episode(
     """Runs until the episode ends or `max_env_steps` raw steps are spent (then truncated)."""
     obs, info = env.reset(seed=seed)
     policy.reset()
-    per_obs: dict[str, list[np.ndarray]] = {"observations": [obs], "states": [info["state"]]}
-    if "goal" in info:
-        per_obs.update(goals=[info["goal"]], achieved=[info["achieved"]])
-    actions, rewards, terminated, truncated, successes = [], [], [], [], []
-    frames = [env.render_frame()] if record_frames else []
-    env_steps = 0
+    recorder = _EpisodeRecorder(obs, info, env.render_frame() if record_frames else None)
     while True:
         action = policy.act(obs, info, explore=explore)
         obs, reward, term, trunc, info = env.step(action)
-        env_steps += info["env_steps"]
-        if max_env_steps is not None and env_steps >= max_env_steps:
+        recorder.env_steps += info["env_steps"]
+        if max_env_steps is not None and recorder.env_steps >= max_env_steps:
             trunc = True
-        actions.append(np.asarray(action, dtype=np.float32))
-        rewards.append(reward)
-        terminated.append(term)
-        truncated.append(trunc)
-        per_obs["observations"].append(obs)
-        per_obs["states"].append(info["state"])
-        if "goal" in info:
-            per_obs["goals"].append(info["goal"])
-            per_obs["achieved"].append(info["achieved"])
-            successes.append(info["success"])
-        if record_frames:
-            frames.append(env.render_frame())
+        recorder.add(action, obs, reward, term, trunc, info,
+                     env.render_frame() if record_frames else None)  # fmt: skip
         if on_step is not None:
             on_step(info["env_steps"])
         if term or trunc:
-            break
-    episode = {key: np.stack(values) for key, values in per_obs.items()}
-    if obs.dtype != np.uint8:  # state tasks: the observation is the state, stored once
-        del episode["states"]
-    episode.update(
-        actions=np.stack(actions),
-        rewards=np.asarray(rewards, dtype=np.float32),
-        terminated=np.asarray(terminated, dtype=bool),
-        truncated=np.asarray(truncated, dtype=bool),
-    )
-    if successes:
-        episode["successes"] = np.asarray(successes, dtype=np.float32)
-    return EpisodeResult(episode, env_steps, frames)
+            return recorder.result()
+
+
+def run_episodes_side_by_side(
+    envs: list[MbrlEnv],
+    policy: BatchPolicy,
+    seeds: list[int],
+    *,
+    explore: bool,
+    record_first: bool = False,
+) -> list[EpisodeResult]:
+    """One episode per env, all stepping together: the policy acts for every episode still
+    running in one batched call per step; an episode that ends leaves the batch."""
+    policy.reset()
+    recorders = []
+    for i, (env, seed) in enumerate(zip(envs, seeds, strict=True)):
+        obs, info = env.reset(seed=seed)
+        frame = env.render_frame() if record_first and i == 0 else None
+        recorders.append(_EpisodeRecorder(obs, info, frame))
+    running = list(range(len(envs)))
+    while running:
+        actions = policy.act_batch(np.stack([recorders[i].obs for i in running]), explore=explore)
+        still = []
+        for row, i in enumerate(running):
+            obs, reward, term, trunc, info = envs[i].step(actions[row])
+            recorders[i].env_steps += info["env_steps"]
+            frame = envs[i].render_frame() if record_first and i == 0 else None
+            recorders[i].add(actions[row], obs, reward, term, trunc, info, frame)
+            if not (term or trunc):
+                still.append(row)
+        if len(still) < len(running):
+            policy.keep(np.asarray(still, dtype=np.int64))
+            running = [running[row] for row in still]
+    return [recorder.result() for recorder in recorders]
 
 
 def collect_steps(
