@@ -67,7 +67,14 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None
 
 
 def test_reproduce_reports_identical_metrics(cli, client) -> None:
-    first = json.loads(cli("run", "quickstart", *TINY, "--json", "--experiment", "repro").stdout)
+    # two evaluation episodes side by side (quickstart's evaluate.batched): batched
+    # planning is as reproducible as one episode at a time, and its timing is no metric
+    # to compare
+    first = json.loads(
+        cli(
+            "run", "quickstart", *TINY, "evaluate.episodes=2", "--json", "--experiment", "repro"
+        ).stdout
+    )
     result = cli("reproduce", first["run_id"], "--json")
     assert result.exit_code == 0, result.stderr
     summary = json.loads(result.stdout)

@@ -1,6 +1,6 @@
 """Comparing logged runs: what `reproduce` checks and what `compare` shows.
 
-Wall-clock figures (`*_per_s`, `*_seconds`, `ms_per_action`) measure the machine, not the
+Wall-clock figures (`*_per_s`, `*_seconds`, `ms_per_*`) measure the machine, not the
 run, and never take part in an equality check.
 """
 
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from mbrl_cli.tracking.store import TrackingStore
 
-TIMING_MARKERS = ("_per_s", "_seconds", "ms_per_action")
+TIMING_MARKERS = ("_per_s", "_seconds", "ms_per_")
 PIPELINE = "pipeline"
 
 
