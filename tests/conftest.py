@@ -19,7 +19,8 @@ from typer.testing import CliRunner  # noqa: E402
 
 # quickstart's own pipeline (seed data, fit, plan-evaluate) at a tiny size
 TINY = ["collect.seed_steps=200", "loop.env_steps=200", "evaluate.episodes=1", "plan.samples=64",
-        "plan.elites=8", "plan.iterations=2", "model.mlp.max_epochs=3"]  # fmt: skip
+        "plan.elites=8", "plan.iterations=2", "plan.horizon=5",
+        "model.mlp.max_epochs=3"]  # fmt: skip
 RANDOM = ["collect.policy=random", "evaluate.policy=random"]
 
 
