@@ -65,6 +65,15 @@ def test_train_actor_then_evaluate_the_actor_alone(cli, client, reacher_model) -
     run = client.get_run(json.loads(evaluated.stdout)["run_id"])
     assert run.data.params["evaluate.policy"] == "actor"
     assert "eval/return_mean" in run.data.metrics
+    # quickstart runs its episodes side by side; the actor's mean action is deterministic,
+    # so one at a time gives the same returns (each action went to its own episode)
+    assert run.data.params["evaluate.batched"] == "true"
+    alone = cli("evaluate", "quickstart", "env.id=Reacher-v5", "evaluate.episodes=2",
+                "evaluate.batched=false", "--actor", summary["artifacts"]["actor"],
+                "--json")  # fmt: skip
+    alone_metrics = json.loads(alone.stdout)["metrics"]
+    for key in ("eval/return_mean", "eval/return_std"):
+        assert alone_metrics[key] == pytest.approx(run.data.metrics[key], rel=1e-4, abs=1e-4)
     # the actor's critic serves as the planner's value
     planned = cli("plan", "quickstart", "env.id=Reacher-v5", *TINY_MODEL, *TINY_PLAN,
                   "plan.use_value=true", "--model", model_uri, "--actor",

@@ -20,6 +20,7 @@ from mbrl_cli.sweep.grid import parse_grid, split_values
 from tests.conftest import TINY, _free_port, wait_for_http, wait_for_runs
 
 GRID = ["plan.horizon=2,3", "plan.method=mppi,cem", "seed=0"]
+SWEPT = [w for w in TINY if not w.startswith("plan.horizon=")]  # the grid sets the horizon
 
 
 def _sweep_children(client: MlflowClient, sweep_id: str) -> list:
@@ -63,7 +64,7 @@ def _check_sweep(client: MlflowClient, sweep_id: str, artifacts_uri: str | None 
 def test_local_sweep_records_a_parent_four_children_and_a_summary(
     cli, client, tracking_uri, tmp_path
 ) -> None:
-    result = cli("sweep", "quickstart", *TINY, *GRID, "--workers", "2", "--json",
+    result = cli("sweep", "quickstart", *SWEPT, *GRID, "--workers", "2", "--json",
                  "--experiment", "sweep-local")  # fmt: skip
     assert result.exit_code == 0, result.stderr
     summary = json.loads(result.stdout)
@@ -82,7 +83,7 @@ def test_local_sweep_records_a_parent_four_children_and_a_summary(
 def test_failed_trials_are_recorded_and_counted_in_the_exit_status(cli, client) -> None:
     # plan.horizon=0 is invalid; evaluate.policy=actor has no actor to act from
     grid = ["plan.horizon=3,0", "evaluate.policy=random,actor"]
-    result = cli("sweep", "quickstart", *TINY, *grid, "--json", "--experiment", "sweep-fail")
+    result = cli("sweep", "quickstart", *SWEPT, *grid, "--json", "--experiment", "sweep-fail")
     assert result.exit_code == 3, result.stderr
     summary = json.loads(result.stdout)
     children = _sweep_children(client, summary["run_id"])
@@ -99,7 +100,7 @@ def test_failed_trials_are_recorded_and_counted_in_the_exit_status(cli, client) 
 def test_ray_sweep_logs_to_a_real_mlflow_server(mlflow_server: str, tmp_path: Path) -> None:
     pytest.importorskip("ray")
     done = subprocess.run(
-        [sys.executable, "-m", "mbrl_cli", "sweep", "quickstart", *TINY, *GRID,
+        [sys.executable, "-m", "mbrl_cli", "sweep", "quickstart", *SWEPT, *GRID,
          "--executor", "ray", "--workers", "2", "--tracking-uri", mlflow_server, "--json"],
         capture_output=True, text=True, timeout=600, cwd=tmp_path,
         env=dict(os.environ, RAY_ENABLE_UV_RUN_RUNTIME_ENV="0"),
