@@ -200,8 +200,6 @@ class Planner:
         ]
         if keep:
             plans[0].chosen_latents = scored.latents[0, 0]
-            candidates = actions[:, :, :64]
-            plans[0].candidate_latents = self.scorer.score_batch(latents, candidates, True).latents[
-                0
-            ]
+            candidates = self.scorer.score_batch(latents, actions[:, :, :64], True)
+            plans[0].candidate_latents = candidates.latents[0]
         return plans

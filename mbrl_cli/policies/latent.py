@@ -172,11 +172,7 @@ class ActorPolicy:
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, info: dict[str, Any], *, explore: bool) -> np.ndarray:
-        latent = self.tracker.see(obs)[None]
-        action, _ = self.checkpoint.agent.actor(latent, sample=explore)
-        action_np = action[0].cpu().numpy().astype(np.float32)
-        self.tracker.acted(action_np)
-        return action_np
+        return self.act_batch(obs[None], explore=explore)[0]
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, *, explore: bool) -> np.ndarray:

@@ -50,6 +50,7 @@ class _EpisodeRecorder:
 
     def add(self, action, obs, reward, term, trunc, info, frame: np.ndarray | None) -> None:
         self.obs = obs
+        self.env_steps += info["env_steps"]
         self.actions.append(np.asarray(action, dtype=np.float32))
         self.rewards.append(reward)
         self.terminated.append(term)
@@ -95,8 +96,7 @@ def run_episode(
     while True:
         action = policy.act(obs, info, explore=explore)
         obs, reward, term, trunc, info = env.step(action)
-        recorder.env_steps += info["env_steps"]
-        if max_env_steps is not None and recorder.env_steps >= max_env_steps:
+        if max_env_steps is not None and recorder.env_steps + info["env_steps"] >= max_env_steps:
             trunc = True
         recorder.add(action, obs, reward, term, trunc, info,
                      env.render_frame() if record_frames else None)  # fmt: skip
@@ -128,7 +128,6 @@ def run_episodes_side_by_side(
         still = []
         for row, i in enumerate(running):
             obs, reward, term, trunc, info = envs[i].step(actions[row])
-            recorders[i].env_steps += info["env_steps"]
             frame = envs[i].render_frame() if record_first and i == 0 else None
             recorders[i].add(actions[row], obs, reward, term, trunc, info, frame)
             if not (term or trunc):
