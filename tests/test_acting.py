@@ -95,8 +95,24 @@ def test_policy_prior_candidates_are_scored_once_and_kept_in_every_iteration() -
     torch.manual_seed(0)
     plan = Planner(cfg, TrajectoryScorer(model, 1.0, None, False), prior, 2).plan(torch.zeros(2))
     torch.testing.assert_close(plan.actions, drift.expand(3, -1))
-    # prior rollout + its one scoring + 3 x (59 sampled + the mean) + the chosen plan
-    assert plan.model_evaluations == (4 + 4 + 3 * 60 + 1) * 3
+    # the prior's rollout (which scores it) + 3 x (59 sampled + the mean); CEM's chosen
+    # plan is the best it scored, so it costs no scoring of its own
+    assert plan.model_evaluations == (4 + 3 * 60) * 3
+
+
+def test_a_policy_rollout_scores_its_sequences_as_scoring_them_afterwards_would() -> None:
+    """The planner scores the prior's sequences in the rollout that draws them."""
+    torch.manual_seed(0)
+    model = KnownModel(2, quadratic_reward, lambda x: -(x**2).sum(-1))
+    scorer = TrajectoryScorer(model, 0.9, model.value, use_value=True)
+    starts = torch.randn(3, 2)
+    policy = lambda z: torch.tanh(torch.randn_like(z) - z)  # noqa: E731 (state-dependent)
+    actions, scored = scorer.score_policy(starts, 5, 4, policy)
+    assert actions.shape == (4, 3, 5, 2)
+    again = scorer.score_batch(starts, actions)
+    torch.testing.assert_close(scored.total, again.total)
+    torch.testing.assert_close(scored.rewards, again.rewards)
+    assert not torch.allclose(scored.total, scorer.score_batch(starts, actions.flip(0)).total)
 
 
 def _run_closed_loop(model: KnownModel, use_value: bool, steps: int = 12) -> float:

@@ -62,14 +62,34 @@ class TrajectoryScorer:
         """latents [B, D], actions [H, B, N, A] -> scores [B, N]: the N sequences of each
         of B starts, all in one model call per horizon step."""
         horizon, batch, count = actions.shape[:3]
-        z = latents[:, None].expand(batch, count, -1).reshape(batch * count, -1)
         flat_actions = actions.reshape(horizon, batch * count, -1)
+        return self._rollout(latents, count, horizon, lambda t, z: flat_actions[t], keep_latents)
+
+    def score_policy(self, latents: Tensor, count: int, horizon: int, policy: PriorFn
+                     ) -> tuple[Tensor, Scored]:  # fmt: skip
+        """`count` rollouts of a policy from each of B latents, scored on the way: the
+        sequences it chose [H, B, count, A] and their scores [B, count], in the model
+        calls that chose them (scoring them afterwards would repeat those calls exactly)."""
+        actions: list[Tensor] = []
+
+        def act(t: int, z: Tensor) -> Tensor:
+            actions.append(policy(z))
+            return actions[-1]
+
+        scored = self._rollout(latents, count, horizon, act)
+        return torch.stack(actions).reshape(horizon, latents.shape[0], count, -1), scored
+
+    def _rollout(self, latents: Tensor, count: int, horizon: int,
+                 action_at: Callable[[int, Tensor], Tensor], keep_latents: bool = False
+                 ) -> Scored:  # fmt: skip
+        batch = latents.shape[0]
+        z = latents[:, None].expand(batch, count, -1).reshape(batch * count, -1)
         rewards = torch.zeros(batch * count, device=latents.device)
         alive = torch.ones(batch * count, device=latents.device)
         path = [z] if keep_latents else None
         ends = self.model.has_continue  # skip the all-ones product for models without the head
         for t in range(horizon):
-            z, reward = self.model.imagine_step(z, flat_actions[t])
+            z, reward = self.model.imagine_step(z, action_at(t, z))
             rewards = rewards + (self.discount**t) * (alive * reward if ends else reward)
             if ends:
                 alive = alive * self.model.continue_prob(z)
@@ -109,17 +129,6 @@ class Planner:
         if self._previous_mean is not None:
             self._previous_mean = self._previous_mean[rows]
 
-    def _prior_sequences(self, latents: Tensor) -> Tensor:
-        """Action sequences from rolling the policy prior through the model: [H, B, Np, A]."""
-        batch, count = latents.shape[0], self.cfg.policy_samples
-        z = latents[:, None].expand(batch, count, -1).reshape(batch * count, -1)
-        actions = []
-        for _ in range(self.cfg.horizon):
-            action = self.prior(z)
-            actions.append(action)
-            z, _ = self.scorer.model.imagine_step(z, action)
-        return torch.stack(actions).reshape(self.cfg.horizon, batch, count, -1)
-
     def _initial_mean(self, batch: int, device: torch.device) -> Tensor:
         mean = torch.zeros(batch, self.cfg.horizon, self.action_dim, device=device)
         previous = self._previous_mean
@@ -144,17 +153,19 @@ class Planner:
         iterations = iterations or cfg.iterations
         mean = self._initial_mean(batch, device)  # [B, H, A]
         std = torch.full_like(mean, cfg.max_std)
-        prior = self._prior_sequences(latents) if self.prior is not None else None
+        # The prior's sequences stay the same through the iterations: scored once, by
+        # the rollout that draws them.
+        prior = prior_scored = None
+        if self.prior is not None:
+            prior, prior_scored = self.scorer.score_policy(
+                latents, cfg.policy_samples, cfg.horizon, self.prior
+            )
         n_prior = 0 if prior is None else prior.shape[2]
         n_sampled = max(cfg.samples - n_prior - 1, 1)
         elites = min(cfg.elites, n_sampled + n_prior + 1)
         evaluations = n_prior * cfg.horizon
-        # The prior's sequences stay the same through the iterations: scored once.
-        prior_scores = None
-        if prior is not None:
-            prior_scores = self.scorer.score_batch(latents, prior).total
-            evaluations += n_prior * cfg.horizon
         best_scores = torch.full((batch,), float("-inf"), device=device)
+        best_rewards = torch.zeros(batch, device=device)
         best_actions = mean
         for _ in range(iterations):
             noise = torch.randn(
@@ -166,12 +177,14 @@ class Planner:
             # plan, shifted, and usually close to the answer already (iCEM's retention).
             fresh = torch.cat([sampled, mean[:, :, None].clamp(-1, 1)], dim=2)
             fresh = fresh.transpose(0, 1)  # [H, B, N, A], as the scorer takes them
-            scores = self.scorer.score_batch(latents, fresh).total  # [B, N]
+            scored = self.scorer.score_batch(latents, fresh)
+            scores, rewards = scored.total, scored.rewards  # [B, N]
             evaluations += fresh.shape[2] * cfg.horizon
             actions = fresh
-            if prior is not None:
+            if prior_scored is not None:
                 actions = torch.cat([prior, fresh], dim=2)
-                scores = torch.cat([prior_scores, scores], dim=1)
+                scores = torch.cat([prior_scored.total, scores], dim=1)
+                rewards = torch.cat([prior_scored.rewards, rewards], dim=1)
             top_scores, top = scores.topk(elites, dim=1)  # [B, E]
             elite_actions = actions[:, rows[:, None], top].transpose(0, 1)  # [B, H, E, A]
             if cfg.method == "mppi":
@@ -186,17 +199,27 @@ class Planner:
             std = var.sqrt().clamp(cfg.min_std, cfg.max_std)
             improved = top_scores[:, 0] > best_scores
             best_scores = torch.where(improved, top_scores[:, 0], best_scores)
+            best_rewards = torch.where(improved, rewards[rows, top[:, 0]], best_rewards)
             best_actions = torch.where(
                 improved[:, None, None], elite_actions[:, :, 0], best_actions
             )
         self._previous_mean = mean
-        chosen = mean if cfg.method == "mppi" else best_actions  # [B, H, A]
         keep = record and batch == 1
-        scored = self.scorer.score_batch(latents, chosen.transpose(0, 1)[:, :, None], keep)
-        evaluations += cfg.horizon
-        totals, rewards = scored.total[:, 0].tolist(), scored.rewards[:, 0].tolist()
+        if cfg.method == "cem":
+            # CEM acts on the best sequence it scored: its score is known already.
+            chosen, totals, chosen_rewards = best_actions, best_scores, best_rewards
+        else:  # MPPI acts on the refitted mean, which no iteration scored
+            chosen = mean
+        if cfg.method == "mppi" or keep:
+            scored = self.scorer.score_batch(latents, chosen.transpose(0, 1)[:, :, None], keep)
+            evaluations += cfg.horizon
+            if cfg.method == "mppi":
+                totals, chosen_rewards = scored.total[:, 0], scored.rewards[:, 0]
         plans = [
-            Plan(chosen[b], totals[b], rewards[b], evaluations, iterations) for b in range(batch)
+            Plan(chosen[b], total, reward, evaluations, iterations)
+            for b, (total, reward) in enumerate(
+                zip(totals.tolist(), chosen_rewards.tolist(), strict=True)
+            )
         ]
         if keep:
             plans[0].chosen_latents = scored.latents[0, 0]
