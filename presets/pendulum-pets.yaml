@@ -23,11 +23,11 @@ model:
     patience: 10
 plan:
   method: cem
-  horizon: 20
+  horizon: 15              # 3 x 15 x 200: 20 Hz on 2 slow cores (README, Planning speed)
   use_value: false
-  iterations: 5
-  samples: 250
-  elites: 25
+  iterations: 3            # warm-started, 3 refits learn as fast as 5 did over 20 steps
+  samples: 200
+  elites: 20
   policy_samples: 0
   momentum: 0.1
   discount: 1.0
