@@ -205,21 +205,17 @@ class Planner:
             )
         self._previous_mean = mean
         keep = record and batch == 1
-        if cfg.method == "cem":
-            # CEM acts on the best sequence it scored: its score is known already.
-            chosen, totals, chosen_rewards = best_actions, best_scores, best_rewards
-        else:  # MPPI acts on the refitted mean, which no iteration scored
-            chosen = mean
-        if cfg.method == "mppi" or keep:
+        chosen = mean if cfg.method == "mppi" else best_actions  # [B, H, A]
+        totals, chosen_rewards = best_scores, best_rewards  # CEM's choice was scored already
+        if cfg.method == "mppi" or keep:  # MPPI's refitted mean was not; a record needs paths
             scored = self.scorer.score_batch(latents, chosen.transpose(0, 1)[:, :, None], keep)
             evaluations += cfg.horizon
             if cfg.method == "mppi":
                 totals, chosen_rewards = scored.total[:, 0], scored.rewards[:, 0]
+        totals_list, rewards_list = totals.tolist(), chosen_rewards.tolist()
         plans = [
-            Plan(chosen[b], total, reward, evaluations, iterations)
-            for b, (total, reward) in enumerate(
-                zip(totals.tolist(), chosen_rewards.tolist(), strict=True)
-            )
+            Plan(chosen[b], totals_list[b], rewards_list[b], evaluations, iterations)
+            for b in range(batch)
         ]
         if keep:
             plans[0].chosen_latents = scored.latents[0, 0]
