@@ -197,12 +197,13 @@ class Planner:
                 var = elite_actions.var(2, unbiased=False)
             mean = cfg.momentum * mean + (1 - cfg.momentum) * new_mean
             std = var.sqrt().clamp(cfg.min_std, cfg.max_std)
-            improved = top_scores[:, 0] > best_scores
-            best_scores = torch.where(improved, top_scores[:, 0], best_scores)
-            best_rewards = torch.where(improved, rewards[rows, top[:, 0]], best_rewards)
-            best_actions = torch.where(
-                improved[:, None, None], elite_actions[:, :, 0], best_actions
-            )
+            if cfg.method == "cem":  # CEM acts on the best sequence scored so far
+                improved = top_scores[:, 0] > best_scores
+                best_scores = torch.where(improved, top_scores[:, 0], best_scores)
+                best_rewards = torch.where(improved, rewards[rows, top[:, 0]], best_rewards)
+                best_actions = torch.where(
+                    improved[:, None, None], elite_actions[:, :, 0], best_actions
+                )
         self._previous_mean = mean
         keep = record and batch == 1
         chosen = mean if cfg.method == "mppi" else best_actions  # [B, H, A]
