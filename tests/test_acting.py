@@ -101,7 +101,8 @@ def test_policy_prior_candidates_are_scored_once_and_kept_in_every_iteration() -
 
 
 def test_a_policy_rollout_scores_its_sequences_as_scoring_them_afterwards_would() -> None:
-    """The planner scores the prior's sequences in the rollout that draws them."""
+    """The planner scores the prior's sequences in the rollout that draws them, with the
+    first iteration's sampled sequences carried along in the same model calls."""
     torch.manual_seed(0)
     model = KnownModel(2, quadratic_reward, lambda x: -(x**2).sum(-1))
     scorer = TrajectoryScorer(model, 0.9, model.value, use_value=True)
@@ -113,6 +114,13 @@ def test_a_policy_rollout_scores_its_sequences_as_scoring_them_afterwards_would(
     torch.testing.assert_close(scored.total, again.total)
     torch.testing.assert_close(scored.rewards, again.rewards)
     assert not torch.allclose(scored.total, scorer.score_batch(starts, actions.flip(0)).total)
+
+    fixed = torch.rand(4, 3, 7, 2) * 2 - 1
+    actions, both = scorer.score_policy(starts, 5, 4, policy, beside=fixed)
+    assert both.total.shape == (3, 5 + 7)
+    torch.testing.assert_close(both.total[:, :5], scorer.score_batch(starts, actions).total)
+    torch.testing.assert_close(both.total[:, 5:], scorer.score_batch(starts, fixed).total)
+    torch.testing.assert_close(both.rewards[:, 5:], scorer.score_batch(starts, fixed).rewards)
 
 
 def _run_closed_loop(model: KnownModel, use_value: bool, steps: int = 12) -> float:

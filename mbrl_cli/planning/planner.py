@@ -65,19 +65,28 @@ class TrajectoryScorer:
         flat_actions = actions.reshape(horizon, batch * count, -1)
         return self._rollout(latents, count, horizon, lambda t, z: flat_actions[t], keep_latents)
 
-    def score_policy(self, latents: Tensor, count: int, horizon: int, policy: PriorFn
-                     ) -> tuple[Tensor, Scored]:  # fmt: skip
-        """`count` rollouts of a policy from each of B latents, scored on the way: the
-        sequences it chose [H, B, count, A] and their scores [B, count], in the model
-        calls that chose them (scoring them afterwards would repeat those calls exactly)."""
+    def score_policy(self, latents: Tensor, count: int, horizon: int, policy: PriorFn,
+                     beside: Tensor | None = None) -> tuple[Tensor, Scored]:  # fmt: skip
+        """`count` rollouts of a policy from each of B latents, scored on the way (scoring
+        them afterwards would repeat the same model calls). The fixed sequences `beside`
+        [H, B, N, A] ride along in the same calls: a rollout of 24 rows costs a CPU
+        almost what one of 128 does. Returns the policy's sequences [H, B, count, A] and
+        the scores [B, count + N], the policy's rows first."""
+        batch = latents.shape[0]
+        fixed = 0 if beside is None else beside.shape[2]
         actions: list[Tensor] = []
 
         def act(t: int, z: Tensor) -> Tensor:
-            actions.append(policy(z))
-            return actions[-1]
+            if not fixed:
+                actions.append(policy(z))
+                return actions[-1]
+            rows = z.view(batch, count + fixed, -1)[:, :count].reshape(batch * count, -1)
+            actions.append(policy(rows))
+            both = torch.cat([actions[-1].view(batch, count, -1), beside[t]], dim=1)
+            return both.reshape(batch * (count + fixed), -1)
 
-        scored = self._rollout(latents, count, horizon, act)
-        return torch.stack(actions).reshape(horizon, latents.shape[0], count, -1), scored
+        scored = self._rollout(latents, count + fixed, horizon, act)
+        return torch.stack(actions).reshape(horizon, batch, count, -1), scored
 
     def _rollout(self, latents: Tensor, count: int, horizon: int,
                  action_at: Callable[[int, Tensor], Tensor], keep_latents: bool = False
@@ -153,21 +162,17 @@ class Planner:
         iterations = iterations or cfg.iterations
         mean = self._initial_mean(batch, device)  # [B, H, A]
         std = torch.full_like(mean, cfg.max_std)
-        # The prior's sequences stay the same through the iterations: scored once, by
-        # the rollout that draws them.
-        prior = prior_scored = None
-        if self.prior is not None:
-            prior, prior_scored = self.scorer.score_policy(
-                latents, cfg.policy_samples, cfg.horizon, self.prior
-            )
-        n_prior = 0 if prior is None else prior.shape[2]
+        # The prior's sequences stay the same through the iterations: drawn and scored
+        # once, by a rollout that carries the first iteration's samples along.
+        n_prior = 0 if self.prior is None else cfg.policy_samples
         n_sampled = max(cfg.samples - n_prior - 1, 1)
         elites = min(cfg.elites, n_sampled + n_prior + 1)
         evaluations = n_prior * cfg.horizon
+        prior = prior_total = prior_rewards = None
         best_scores = torch.full((batch,), float("-inf"), device=device)
         best_rewards = torch.zeros(batch, device=device)
         best_actions = mean
-        for _ in range(iterations):
+        for iteration in range(iterations):
             noise = torch.randn(
                 batch, cfg.horizon, n_sampled, self.action_dim, device=device,
                 generator=self.generator,
@@ -177,14 +182,20 @@ class Planner:
             # plan, shifted, and usually close to the answer already (iCEM's retention).
             fresh = torch.cat([sampled, mean[:, :, None].clamp(-1, 1)], dim=2)
             fresh = fresh.transpose(0, 1)  # [H, B, N, A], as the scorer takes them
-            scored = self.scorer.score_batch(latents, fresh)
-            scores, rewards = scored.total, scored.rewards  # [B, N]
             evaluations += fresh.shape[2] * cfg.horizon
-            actions = fresh
-            if prior_scored is not None:
-                actions = torch.cat([prior, fresh], dim=2)
-                scores = torch.cat([prior_scored.total, scores], dim=1)
-                rewards = torch.cat([prior_scored.rewards, rewards], dim=1)
+            if self.prior is not None and iteration == 0:
+                prior, scored = self.scorer.score_policy(
+                    latents, n_prior, cfg.horizon, self.prior, beside=fresh
+                )
+                scores, rewards = scored.total, scored.rewards  # [B, n_prior + N]
+                prior_total, prior_rewards = scores[:, :n_prior], rewards[:, :n_prior]
+            else:
+                scored = self.scorer.score_batch(latents, fresh)
+                scores, rewards = scored.total, scored.rewards  # [B, N]
+                if prior is not None:
+                    scores = torch.cat([prior_total, scores], dim=1)
+                    rewards = torch.cat([prior_rewards, rewards], dim=1)
+            actions = fresh if prior is None else torch.cat([prior, fresh], dim=2)
             top_scores, top = scores.topk(elites, dim=1)  # [B, E]
             elite_actions = actions[:, rows[:, None], top].transpose(0, 1)  # [B, H, E, A]
             if cfg.method == "mppi":
