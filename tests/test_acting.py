@@ -10,6 +10,8 @@ from mbrl_cli.actor_critic.dreamer import ActorCritic
 from mbrl_cli.actor_critic.returns import lambda_returns, truncated_returns
 from mbrl_cli.config.schema import ActorConfig, PlanConfig
 from mbrl_cli.planning import Planner, TrajectoryScorer
+from mbrl_cli.policies import latent as latent_policies
+from mbrl_cli.policies.latent import PlanningPolicy
 from tests.systems import KnownModel
 
 GOAL = torch.tensor([0.3, -0.2])
@@ -121,6 +123,31 @@ def test_a_policy_rollout_scores_its_sequences_as_scoring_them_afterwards_would(
     torch.testing.assert_close(both.total[:, :5], scorer.score_batch(starts, actions).total)
     torch.testing.assert_close(both.total[:, 5:], scorer.score_batch(starts, fixed).total)
     torch.testing.assert_close(both.rewards[:, 5:], scorer.score_batch(starts, fixed).rewards)
+
+
+@pytest.mark.parametrize("pending_rows", [1024, 2])
+def test_mppi_choices_scored_later_in_one_batch_score_as_at_each_step(
+    pending_rows: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The planning policy does not hold a decision up to score MPPI's refitted mean: it
+    scores them together later (or every `PENDING_ROWS` decisions), with the same result."""
+    monkeypatch.setattr(latent_policies, "PENDING_ROWS", pending_rows)
+    model = KnownModel(2, quadratic_reward, lambda x: -(x**2).sum(-1))
+    cfg = PlanConfig(method="mppi", horizon=3, iterations=2, samples=32, elites=8,
+                     policy_samples=0, use_value=True, discount=0.9)  # fmt: skip
+    states = [np.array([0.1 * i, -0.05 * i], dtype=np.float32) for i in range(7)]
+    torch.manual_seed(0)
+    policy = PlanningPolicy(model, cfg, None, np.random.default_rng(0))
+    policy.reset()
+    for state in states:
+        policy.act(state, {}, explore=False)
+    later = policy.imagined_rewards()
+    torch.manual_seed(0)
+    planner = Planner(cfg, TrajectoryScorer(model, 0.9, model.value, True), None, 2)
+    at_each_step = [planner.plan(torch.as_tensor(s)).imagined_rewards for s in states]
+    assert not np.isnan(later).any()
+    np.testing.assert_allclose(later, at_each_step, rtol=1e-6, atol=1e-6)
+    assert policy.metrics()["plan/imagined_return"] == pytest.approx(np.mean(at_each_step))
 
 
 def _run_closed_loop(model: KnownModel, use_value: bool, steps: int = 12) -> float:

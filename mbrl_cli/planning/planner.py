@@ -65,6 +65,12 @@ class TrajectoryScorer:
         flat_actions = actions.reshape(horizon, batch * count, -1)
         return self._rollout(latents, count, horizon, lambda t, z: flat_actions[t], keep_latents)
 
+    def score_starts(self, latents: Tensor, actions: Tensor) -> Scored:
+        """One sequence from each of M latents [M, D], actions [H, M, A] -> scores [M]:
+        decisions made at different steps, scored in one rollout."""
+        scored = self.score_batch(latents, actions[:, :, None])
+        return Scored(scored.total[:, 0], scored.rewards[:, 0], None)
+
     def score_policy(self, latents: Tensor, count: int, horizon: int, policy: PriorFn,
                      beside: Tensor | None = None) -> tuple[Tensor, Scored]:  # fmt: skip
         """`count` rollouts of a policy from each of B latents, scored on the way (scoring
@@ -119,11 +125,18 @@ class Planner:
     It plans for a batch of B latents at once (episodes run side by side), each with its
     own sampling distribution and warm start; one latent is the batch of one, and draws
     the same random numbers as a batch of one.
+
+    MPPI acts on its refitted mean, which no iteration scored. Scoring it is a rollout of
+    one sequence, which costs a CPU a tenth of a TD-MPC plan in per-op costs alone; with
+    `score_chosen=False` the plan leaves its scores NaN for the caller to score later,
+    many decisions in one batched call (`TrajectoryScorer.score_starts`).
     """
 
     def __init__(self, cfg: PlanConfig, scorer: TrajectoryScorer, prior: PriorFn | None,
-                 action_dim: int, generator: torch.Generator | None = None) -> None:  # fmt: skip
+                 action_dim: int, generator: torch.Generator | None = None,
+                 score_chosen: bool = True) -> None:  # fmt: skip
         self.cfg = cfg
+        self.score_chosen = score_chosen
         self.scorer = scorer
         self.prior = prior if cfg.policy_samples > 0 else None
         self.action_dim = action_dim
@@ -219,11 +232,15 @@ class Planner:
         keep = record and batch == 1
         chosen = mean if cfg.method == "mppi" else best_actions  # [B, H, A]
         totals, chosen_rewards = best_scores, best_rewards  # CEM's choice was scored already
-        if cfg.method == "mppi" or keep:  # MPPI's refitted mean was not; a record needs paths
+        unscored = cfg.method == "mppi"  # MPPI's refitted mean was not
+        if keep or (unscored and self.score_chosen):  # a record needs the paths
             scored = self.scorer.score_batch(latents, chosen.transpose(0, 1)[:, :, None], keep)
-            evaluations += cfg.horizon
-            if cfg.method == "mppi":
+            if unscored:
                 totals, chosen_rewards = scored.total[:, 0], scored.rewards[:, 0]
+        elif unscored:  # the caller scores it later, batched with other decisions
+            totals = chosen_rewards = torch.full((batch,), float("nan"), device=device)
+        if unscored or keep:
+            evaluations += cfg.horizon  # spent on this decision, now or later
         totals_list, rewards_list = totals.tolist(), chosen_rewards.tolist()
         plans = [
             Plan(chosen[b], totals_list[b], rewards_list[b], evaluations, iterations)

@@ -6,6 +6,7 @@ its memory; memoryless kinds just encode), so the env loop only passes observati
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -67,6 +68,9 @@ class _ExplorationNoise:
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
 
+PENDING_ROWS = 1024  # unscored chosen plans scored together: one rollout of this many rows
+
+
 class PlanningPolicy:
     """Model-predictive control: plan afresh at every step, take the first action."""
 
@@ -88,7 +92,10 @@ class PlanningPolicy:
         elif actor is not None:
             prior = lambda z: actor.agent.actor(z)[0]  # noqa: E731
         scorer = TrajectoryScorer(model, cfg.discount, value, cfg.use_value)
-        self.planner = Planner(cfg, scorer, prior, model.action_dim)
+        # Decisions are not held up by scoring MPPI's chosen plan: `_score_pending` scores
+        # them together before anyone reads the imagined returns (the model is the same).
+        self.planner = Planner(cfg, scorer, prior, model.action_dim, score_chosen=False)
+        self._pending: list[tuple[int, Tensor, Tensor]] = []  # (index, latent, actions)
         self.tracker = LatentTracker(model)
         self.noise = _ExplorationNoise(exploration_noise, rng)
         self.record = False
@@ -112,7 +119,7 @@ class PlanningPolicy:
         self.tracker.acted(action)
         self._seconds.append(time.perf_counter() - started)
         self._evaluations.append(plan.model_evaluations)
-        self._imagined.append(plan.imagined_rewards)
+        self._note_imagined([plan], latent[None])
         if self.record:
             self.recorded.append(plan)
         return action
@@ -120,15 +127,35 @@ class PlanningPolicy:
     def act_batch(self, obs: np.ndarray, *, explore: bool) -> np.ndarray:
         """One batched plan for episodes running side by side: obs [B, ...] -> [B, A]."""
         started = time.perf_counter()
-        plans = self.planner.plan_batch(self.tracker.see_batch(obs))
+        latents = self.tracker.see_batch(obs)
+        plans = self.planner.plan_batch(latents)
         first = torch.stack([plan.actions[0] for plan in plans]).cpu().numpy()
         actions = self.noise(first, explore)
         self.tracker.acted(actions)
         self._batch_seconds.append(time.perf_counter() - started)
         self._batch_sizes.append(len(plans))
         self._evaluations.extend(plan.model_evaluations for plan in plans)
-        self._imagined.extend(plan.imagined_rewards for plan in plans)
+        self._note_imagined(plans, latents)
         return actions
+
+    def _note_imagined(self, plans: list[Plan], latents: Tensor) -> None:
+        for plan, latent in zip(plans, latents, strict=True):
+            if math.isnan(plan.imagined_rewards):
+                self._pending.append((len(self._imagined), latent, plan.actions))
+            self._imagined.append(plan.imagined_rewards)
+        if len(self._pending) >= PENDING_ROWS:
+            self._score_pending()
+
+    @torch.no_grad()
+    def _score_pending(self) -> None:
+        """The chosen plans the planner left unscored, in one rollout from their starts."""
+        if not self._pending:
+            return
+        index, latents, actions = zip(*self._pending, strict=True)
+        scored = self.planner.scorer.score_starts(torch.stack(latents), torch.stack(actions, 1))
+        for i, reward in zip(index, scored.rewards.tolist(), strict=True):
+            self._imagined[i] = reward
+        self._pending = []
 
     def keep(self, rows: np.ndarray) -> None:
         self.tracker.keep(rows)
@@ -136,6 +163,7 @@ class PlanningPolicy:
 
     def imagined_rewards(self) -> list[float]:
         """Predicted discounted reward sums of the chosen plans, one per action so far."""
+        self._score_pending()
         return list(self._imagined)
 
     def metrics(self) -> dict[str, float]:
@@ -145,6 +173,7 @@ class PlanningPolicy:
         single robot could plan in."""
         if not self._evaluations:
             return {}
+        self._score_pending()
         out = {
             "plan/model_evaluations_per_action": float(np.mean(self._evaluations)),
             "plan/imagined_return": float(np.mean(self._imagined)),
