@@ -102,6 +102,29 @@ def test_policy_prior_candidates_are_scored_once_and_kept_in_every_iteration() -
     assert plan.model_evaluations == (4 + 3 * 60) * 3
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_mppi_commits_to_one_of_two_equal_optima_by_acting_on_an_elite(seed: int) -> None:
+    """Pushing left or right are equally good (a pendulum at the bottom of its swing): the
+    elites split between them, so their weighted mean lies near neither and does nothing,
+    while one elite, drawn with the weights as TD-MPC2 does, is one of the two pushes."""
+    push = 0.6
+
+    def reward(x, u):
+        return -torch.minimum((u - push) ** 2, (u + push) ** 2).sum(-1)
+
+    model = KnownModel(1, reward)
+    first_actions = {}
+    for choice in ("elite", "mean"):
+        cfg = PlanConfig(method="mppi", horizon=2, iterations=3, samples=512, elites=64,
+                         policy_samples=0, discount=1.0, temperature=2.0, max_std=1.0,
+                         mppi_action=choice)  # fmt: skip
+        torch.manual_seed(seed)
+        planner = Planner(cfg, TrajectoryScorer(model, 1.0, None, False), None, 1)
+        first_actions[choice] = float(planner.plan(torch.zeros(1)).actions[0, 0])
+    assert abs(abs(first_actions["elite"]) - push) < 0.25
+    assert abs(first_actions["mean"]) < push - 0.3
+
+
 def test_a_policy_rollout_scores_its_sequences_as_scoring_them_afterwards_would() -> None:
     """The planner scores the prior's sequences in the rollout that draws them, with the
     first iteration's sampled sequences carried along in the same model calls."""
@@ -129,12 +152,14 @@ def test_a_policy_rollout_scores_its_sequences_as_scoring_them_afterwards_would(
 def test_mppi_choices_scored_later_in_one_batch_score_as_at_each_step(
     pending_rows: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The planning policy does not hold a decision up to score MPPI's refitted mean: it
-    scores them together later (or every `PENDING_ROWS` decisions), with the same result."""
+    """The planning policy does not hold a decision up to score MPPI's refitted mean (when
+    it acts on the mean): it scores them together later (or every `PENDING_ROWS`
+    decisions), with the same result."""
     monkeypatch.setattr(latent_policies, "PENDING_ROWS", pending_rows)
     model = KnownModel(2, quadratic_reward, lambda x: -(x**2).sum(-1))
     cfg = PlanConfig(method="mppi", horizon=3, iterations=2, samples=32, elites=8,
-                     policy_samples=0, use_value=True, discount=0.9)  # fmt: skip
+                     policy_samples=0, use_value=True, discount=0.9,
+                     mppi_action="mean")  # fmt: skip
     states = [np.array([0.1 * i, -0.05 * i], dtype=np.float32) for i in range(7)]
     torch.manual_seed(0)
     policy = PlanningPolicy(model, cfg, None, np.random.default_rng(0))
@@ -263,8 +288,10 @@ def test_rows_kept_after_episodes_end_keep_their_own_warm_start() -> None:
         return -((u - side * drift) ** 2).sum(-1)
 
     model = KnownModel(2, reward)
+    # acting on the mean, which the warm start carries (an elite lies within std of it)
     cfg = PlanConfig(method="mppi", horizon=3, iterations=10, samples=256, elites=32,
-                     policy_samples=0, discount=1.0, min_std=0.01, max_std=0.3)  # fmt: skip
+                     policy_samples=0, discount=1.0, min_std=0.01, max_std=0.3,
+                     mppi_action="mean")  # fmt: skip
     torch.manual_seed(0)
     planner = Planner(cfg, TrajectoryScorer(model, 1.0, None, False), None, 2)
     starts = torch.tensor([[1.0, 0.0], [2.0, 0.0], [-1.0, 0.0]])

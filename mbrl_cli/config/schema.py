@@ -176,6 +176,12 @@ class PlanConfig(Section):
     elites: int = Field(64, ge=1)
     policy_samples: int = Field(24, ge=0, description="Candidates drawn from the policy prior.")
     temperature: float = Field(0.5, gt=0.0, description="MPPI: weight exp(T * (score - max)).")
+    mppi_action: Literal["mean", "elite"] = Field(
+        "mean",
+        description="MPPI acts on the weighted mean of the elites, or on one elite drawn with "
+        "the weights (TD-MPC2's choice), which commits to one mode where the elites split "
+        "between two (push left or right) that the mean would average into neither.",
+    )
     min_std: float = Field(0.05, gt=0.0)
     max_std: float = Field(2.0, gt=0.0)
     momentum: float = Field(0.0, ge=0.0, lt=1.0, description="CEM: keep this much of the old mean.")

@@ -4,7 +4,8 @@ The planner sees the world model only through a `TrajectoryScorer`: every candid
 is rolled forward in one batched model call per horizon step (no Python loop over
 samples), and scored by its discounted predicted rewards, plus gamma^H V(z_H) when the
 value is on. MPPI (TD-MPC2) refits a Gaussian to the elites weighted by
-exp(temperature * (score - max)); CEM refits it to the elites' plain mean and std.
+exp(temperature * (score - max)) and acts on its mean (or on one elite drawn with those
+weights); CEM refits it to the elites' plain mean and std and acts on the best sequence.
 """
 
 from __future__ import annotations
@@ -126,10 +127,11 @@ class Planner:
     own sampling distribution and warm start; one latent is the batch of one, and draws
     the same random numbers as a batch of one.
 
-    MPPI acts on its refitted mean, which no iteration scored. Scoring it is a rollout of
-    one sequence, which costs a CPU a tenth of a TD-MPC plan in per-op costs alone; with
-    `score_chosen=False` the plan leaves its scores NaN for the caller to score later,
-    many decisions in one batched call (`TrajectoryScorer.score_starts`).
+    MPPI acts on its refitted mean, which no iteration scored, or on one elite drawn with
+    its weights as TD-MPC2 does (`mppi_action=elite`), whose score is known. Scoring the
+    mean is a rollout of one sequence, which costs a CPU a tenth of a TD-MPC plan in
+    per-op costs alone; with `score_chosen=False` the plan leaves its scores NaN for the
+    caller to score later, many decisions in one batched call (`score_starts`).
     """
 
     def __init__(self, cfg: PlanConfig, scorer: TrajectoryScorer, prior: PriorFn | None,
@@ -230,9 +232,14 @@ class Planner:
                 )
         self._previous_mean = mean
         keep = record and batch == 1
-        chosen = mean if cfg.method == "mppi" else best_actions  # [B, H, A]
-        totals, chosen_rewards = best_scores, best_rewards  # CEM's choice was scored already
-        unscored = cfg.method == "mppi"  # MPPI's refitted mean was not
+        chosen, totals, chosen_rewards = best_actions, best_scores, best_rewards  # CEM's best
+        unscored = cfg.method == "mppi" and cfg.mppi_action == "mean"  # no iteration scored it
+        if cfg.method == "mppi" and not unscored:  # one elite of the last iteration, drawn
+            pick = torch.multinomial(weights[:, 0, :, 0], 1, generator=self.generator)[:, 0]
+            chosen = elite_actions[rows, :, pick]
+            totals, chosen_rewards = top_scores[rows, pick], rewards[rows, top[rows, pick]]
+        elif unscored:
+            chosen = mean
         if keep or (unscored and self.score_chosen):  # a record needs the paths
             scored = self.scorer.score_batch(latents, chosen.transpose(0, 1)[:, :, None], keep)
             if unscored:
