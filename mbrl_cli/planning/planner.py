@@ -39,6 +39,7 @@ class Plan:
     iterations: int
     chosen_latents: Tensor | None = None  # [H+1, D] (when recorded)
     candidate_latents: Tensor | None = None  # [N, H+1, D] of the last iteration
+    unscored: bool = False  # its scores are NaN, for the caller to score (score_chosen=False)
 
 
 class TrajectoryScorer:
@@ -232,25 +233,30 @@ class Planner:
                 )
         self._previous_mean = mean
         keep = record and batch == 1
-        chosen, totals, chosen_rewards = best_actions, best_scores, best_rewards  # CEM's best
-        unscored = cfg.method == "mppi" and cfg.mppi_action == "mean"  # no iteration scored it
-        if cfg.method == "mppi" and not unscored:  # one elite of the last iteration, drawn
+        on_mean = cfg.method == "mppi" and cfg.mppi_action == "mean"  # no iteration scored it
+        if on_mean:
+            chosen = mean
+        elif cfg.method == "mppi":  # one elite of the last iteration, drawn with its weight
             pick = torch.multinomial(weights[:, 0, :, 0], 1, generator=self.generator)[:, 0]
             chosen = elite_actions[rows, :, pick]
-            totals, chosen_rewards = top_scores[rows, pick], rewards[rows, top[rows, pick]]
-        elif unscored:
-            chosen = mean
-        if keep or (unscored and self.score_chosen):  # a record needs the paths
+            best_scores, best_rewards = top_scores[rows, pick], rewards[rows, top[rows, pick]]
+        else:  # CEM: the best sequence it scored
+            chosen = best_actions
+        totals, chosen_rewards = best_scores, best_rewards
+        later = on_mean and not self.score_chosen and not keep
+        if keep or (on_mean and not later):  # a record needs the paths
             scored = self.scorer.score_batch(latents, chosen.transpose(0, 1)[:, :, None], keep)
-            if unscored:
+            if on_mean:
                 totals, chosen_rewards = scored.total[:, 0], scored.rewards[:, 0]
-        elif unscored:  # the caller scores it later, batched with other decisions
+        elif later:  # the caller scores it, batched with other decisions
             totals = chosen_rewards = torch.full((batch,), float("nan"), device=device)
-        if unscored or keep:
+        if on_mean or keep:
             evaluations += cfg.horizon  # spent on this decision, now or later
         totals_list, rewards_list = totals.tolist(), chosen_rewards.tolist()
         plans = [
-            Plan(chosen[b], totals_list[b], rewards_list[b], evaluations, iterations)
+            Plan(
+                chosen[b], totals_list[b], rewards_list[b], evaluations, iterations, unscored=later
+            )
             for b in range(batch)
         ]
         if keep:

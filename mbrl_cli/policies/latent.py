@@ -6,7 +6,6 @@ its memory; memoryless kinds just encode), so the env loop only passes observati
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any
 
@@ -140,7 +139,7 @@ class PlanningPolicy:
 
     def _note_imagined(self, plans: list[Plan], latents: Tensor) -> None:
         for plan, latent in zip(plans, latents, strict=True):
-            if math.isnan(plan.imagined_rewards):
+            if plan.unscored:
                 self._pending.append((len(self._imagined), latent, plan.actions))
             self._imagined.append(plan.imagined_rewards)
         if len(self._pending) >= PENDING_ROWS:
