@@ -1,7 +1,7 @@
 """How fast each planning preset chooses an action on this machine; prints one JSON object.
 
     python benchmarks/plan_speed.py [--presets pendulum-tdmpc,invpendulum-pixels-tdmpc]
-        [--threads 1] [--actions 30]
+        [--threads 1] [--actions 30] [--override plan.samples=128 ...]
 
 The preset's model and planner are built as its pipeline builds them (untrained: the
 cost of a plan depends on the shapes, not the weights) and act on one real observation
@@ -56,8 +56,8 @@ def _cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
-def time_preset(name: str, actions: int) -> dict:
-    config = resolve_config(name)
+def time_preset(name: str, actions: int, overrides: list[str]) -> dict:
+    config = resolve_config(name, overrides)
     with make_env(config.env) as env:
         spec = env.describe()
         obs, info = env.reset(seed=config.seed)
@@ -95,12 +95,15 @@ def main() -> None:
     parser.add_argument("--presets", default=",".join(PLANNING_PRESETS))
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--actions", type=int, default=30, help="timed actions per preset")
+    parser.add_argument(
+        "--override", action="append", default=[], help="key=value for every preset timed"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     rate = matmul_gflops(256, 512, 512, repeats=200)  # the planner's shape: 256 candidates
     presets = {}
     for name in args.presets.split(","):
-        result = time_preset(name, args.actions)
+        result = time_preset(name, args.actions, args.override)
         result["floor_ms"] = round(1000 * result["gflop_per_action"] / rate, 1)
         presets[name] = result
     report = {
@@ -108,6 +111,7 @@ def main() -> None:
         "cpu": _cpu_name(),
         "torch": torch.__version__,
         "gemm_gflops": round(rate, 1),
+        "overrides": args.override,
         "camera_ms": CAMERA_MS,
         "presets": presets,
     }
