@@ -1,7 +1,7 @@
 """How fast each planning preset chooses an action on this machine; prints one JSON object.
 
     python benchmarks/plan_speed.py [--presets pendulum-tdmpc,invpendulum-pixels-tdmpc]
-        [--threads 1] [--actions 30] [--override plan.samples=128 ...]
+        [--threads 1] [--actions 30] [--override plan.samples=128 ...] [--side-by-side 5]
 
 The preset's model and planner are built as its pipeline builds them (untrained: the
 cost of a plan depends on the shapes, not the weights) and act on one real observation
@@ -14,6 +14,10 @@ this project than on another. So beside them it prints the matmul work of one ac
 matmul of the planner's shape: `gflop_per_action / gemm_gflops` (`floor_ms`) is the time
 the plan's matmuls alone take at that rate, about the least any implementation could take
 here, and `gflop_per_action` x 20 is what 20 Hz asks of a CPU.
+
+With `--side-by-side B` it also times one batched decision for B episodes at once (what
+`evaluate.batched=true` does with B evaluation episodes): `batched_ms_per_step`, and
+`batched_speedup`, the time of B single decisions over that of one batched one.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import json
 import platform
 import statistics
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -56,7 +61,18 @@ def _cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
-def time_preset(name: str, actions: int, overrides: list[str]) -> dict:
+def _median_ms(act: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """(median, 90th percentile) milliseconds of `repeats` calls."""
+    seconds = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        act()
+        seconds.append(time.perf_counter() - started)
+    ms = sorted(1000 * s for s in seconds)
+    return statistics.median(ms), ms[int(0.9 * (len(ms) - 1))]
+
+
+def time_preset(name: str, actions: int, overrides: list[str], side_by_side: int) -> dict:
     config = resolve_config(name, overrides)
     with make_env(config.env) as env:
         spec = env.describe()
@@ -69,16 +85,10 @@ def time_preset(name: str, actions: int, overrides: list[str]) -> dict:
         policy.act(obs, info, explore=False)
     with FlopCounterMode(display=False) as counter:
         policy.act(obs, info, explore=False)
-    seconds = []
-    for _ in range(actions):
-        started = time.perf_counter()
-        policy.act(obs, info, explore=False)
-        seconds.append(time.perf_counter() - started)
-    ms = sorted(1000 * s for s in seconds)
-    median = statistics.median(ms)
-    return {
+    median, p90 = _median_ms(lambda: policy.act(obs, info, explore=False), actions)
+    result = {
         "ms_per_action": round(median, 1),
-        "ms_p90": round(ms[int(0.9 * (len(ms) - 1))], 1),
+        "ms_p90": round(p90, 1),
         "actions_per_second": round(1000 / median, 1),
         "within_camera_rate": median <= CAMERA_MS,
         "gflop_per_action": round(counter.get_total_flops() / 1e9, 3),
@@ -88,6 +98,15 @@ def time_preset(name: str, actions: int, overrides: list[str]) -> dict:
             "horizon": config.plan.horizon,
         },
     }
+    if side_by_side > 1:
+        batch = np.stack([obs] * side_by_side)
+        policy.reset()
+        for _ in range(3):
+            policy.act_batch(batch, explore=False)
+        batched, _ = _median_ms(lambda: policy.act_batch(batch, explore=False), actions)
+        result["batched_ms_per_step"] = round(batched, 1)
+        result["batched_speedup"] = round(side_by_side * median / batched, 2)
+    return result
 
 
 def main() -> None:
@@ -98,12 +117,15 @@ def main() -> None:
     parser.add_argument(
         "--override", action="append", default=[], help="key=value for every preset timed"
     )
+    parser.add_argument(
+        "--side-by-side", type=int, default=1, help="also time one decision for this many episodes"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     rate = matmul_gflops(256, 512, 512, repeats=200)  # the planner's shape: 256 candidates
     presets = {}
     for name in args.presets.split(","):
-        result = time_preset(name, args.actions, args.override)
+        result = time_preset(name, args.actions, args.override, args.side_by_side)
         result["floor_ms"] = round(1000 * result["gflop_per_action"] / rate, 1)
         presets[name] = result
     report = {
