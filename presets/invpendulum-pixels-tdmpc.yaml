@@ -16,9 +16,9 @@ model:
   batch_size: 64
   updates: 250
 plan:
-  samples: 256             # 7.5 GFLOP per action: 63-189 ms on 2 CPU threads, slower than 20 Hz (README)
+  samples: 256
   elites: 32
-  iterations: 4
+  iterations: 2            # 3.8 GFLOP per action: 38-45 ms on 2 threads, 4 took 80-86 (README)
 evaluate:
   episodes: 5
   every: 2000
