@@ -20,3 +20,4 @@ plan:
   discount: 0.99
 evaluate:
   every: 500
+  batched: true          # 5 episodes of up to 1,000 plans each side by side: evaluation was 2/3 of a run
