@@ -231,6 +231,21 @@ def test_episodic_tdmpc_learns_where_a_known_system_ends() -> None:
     ).model.has_continue
 
 
+def test_tdmpc_prior_pushes_away_from_the_walls_of_a_known_system() -> None:
+    """Alive reward 1 until |x| > 1: the prior learned from Q must push inward on either
+    side. (Without the LayerNorm in Q, this fit's prior sits at +1 for every x, Q's action
+    gap 5-10x smaller: the tanh saturates and the prior never turns.)"""
+    cfg = ModelConfig(kind="tdmpc", hidden=64, latent_dim=16, updates=400, discount=0.95)
+    model = _fit(cfg, walled_spec(), walled_episodes(200)).model.eval()
+    xs = torch.tensor([[-0.8], [0.8]])
+    with torch.no_grad():
+        z = model.initial_latent(xs)
+        prior = model.policy_prior(z, sample=False)[:, 0]
+        gap = (model._q_all(z, -torch.ones(2, 1)) - model._q_all(z, torch.ones(2, 1))).mean(0)
+    assert prior[0] > 0.2 and prior[1] < -0.2, prior
+    assert gap[0] < -0.2 and gap[1] > 0.2, gap  # Q itself prefers the inward push
+
+
 def test_rssm_learns_to_reconstruct_pixels() -> None:
     env_cfg = EnvConfig(id="InvertedPendulum-v5", obs="pixels")
     spec = describe_env(env_cfg)
@@ -293,6 +308,16 @@ def test_tdmpc_checkpoint_from_before_strided_simnorm_loads_as_trained() -> None
     assert len(simnorms) == 2 and all(m.legacy for m in simnorms)
     loaded.load_state_dict(model.state_dict())
     assert not any(m.legacy for m in simnorms)
+
+
+def test_tdmpc_checkpoint_from_before_q_norm_loads_without_it(tmp_path) -> None:
+    cfg = ModelConfig(kind="tdmpc", hidden=32, layers=2, latent_dim=16, tdmpc={"q_norm": False})
+    checkpoint = ModelCheckpoint.fresh(cfg, linear_spec(), CPU)
+    payload = checkpoint.payload()
+    del payload["model_config"]["tdmpc"]["q_norm"]  # as saved before the setting existed
+    loaded = ModelCheckpoint.from_payload(payload, CPU)
+    assert not loaded.cfg.tdmpc.q_norm and len(loaded.model.q.norm_weight) == 0
+    assert ModelCheckpoint.fresh(ModelConfig(kind="tdmpc"), linear_spec(), CPU).cfg.tdmpc.q_norm
 
 
 @pytest.mark.parametrize("kind", ["mlp", "tdmpc", "rssm"])

@@ -91,6 +91,12 @@ class TDMPCModelConfig(Section):
     reward_coef: float = Field(0.1, ge=0.0)
     value_coef: float = Field(0.1, ge=0.0)
     entropy_coef: float = Field(1e-4, ge=0.0)
+    q_norm: bool = Field(
+        True,
+        description="LayerNorm after each hidden layer of the Q ensemble, as TD-MPC2's Q. "
+        "Without it Q's action gap is small and the policy prior saturates at one action "
+        "bound for every state (its tanh then passes no gradient to turn it back).",
+    )
     tau: float = Field(0.01, gt=0.0, le=1.0, description="Target Q update rate.")
     normalize_obs: bool = Field(
         False,

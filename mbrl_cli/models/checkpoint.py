@@ -68,7 +68,7 @@ class ModelCheckpoint:
         cls, payload: dict[str, Any], device: torch.device | str, where: str = "checkpoint"
     ) -> ModelCheckpoint:
         try:
-            cfg = ModelConfig.model_validate(payload["model_config"])
+            cfg = ModelConfig.model_validate(_as_trained(payload["model_config"]))
             spec_fields = dict(payload["env_spec"])
             spec_fields["obs_shape"] = tuple(spec_fields["obs_shape"])
             spec = EnvSpec(**spec_fields)
@@ -81,3 +81,12 @@ class ModelCheckpoint:
             ) from None
         checkpoint.trainer.total_updates = int(payload["updates"])
         return checkpoint
+
+
+def _as_trained(model_config: dict[str, Any]) -> dict[str, Any]:
+    """Settings whose default changed since a checkpoint was saved, set as it was trained:
+    `tdmpc.q_norm` (LayerNorm in Q) did not exist before it defaulted to on."""
+    tdmpc = dict(model_config.get("tdmpc") or {})
+    if model_config.get("kind") == "tdmpc" and "q_norm" not in tdmpc:
+        return {**model_config, "tdmpc": {**tdmpc, "q_norm": False}}
+    return model_config

@@ -94,18 +94,42 @@ class EnsembleLinear(nn.Module):
 
 
 class EnsembleMLP(nn.Module):
-    def __init__(self, members: int, sizes: list[int], spectral_norm: bool = False) -> None:
+    """E independent MLPs run as batched matmuls: input [E, B, in] -> [E, B, out].
+
+    With `norm`, each hidden layer is followed by a per-member LayerNorm (TD-MPC2's Q
+    layers: Linear, LayerNorm, Mish), which keeps TD-trained heads from extrapolating
+    wildly off the data."""
+
+    def __init__(
+        self, members: int, sizes: list[int], spectral_norm: bool = False, norm: bool = False
+    ) -> None:
         super().__init__()
         self.members = members
         self.layers = nn.ModuleList(
             EnsembleLinear(members, a, b, spectral_norm)
             for a, b in zip(sizes[:-1], sizes[1:], strict=True)
         )
+        hidden = sizes[1:-1]
+        self.norm_weight = nn.ParameterList(
+            nn.Parameter(torch.ones(members, 1, width)) for width in (hidden if norm else [])
+        )
+        self.norm_bias = nn.ParameterList(
+            nn.Parameter(torch.zeros(members, 1, width)) for width in (hidden if norm else [])
+        )
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, frozen: bool = False) -> Tensor:
+        """`frozen` runs on detached weights: gradients reach the input only (a critic
+        that an actor climbs without moving it)."""
+
+        def param(p: Tensor) -> Tensor:
+            return p.detach() if frozen else p
+
         for i, layer in enumerate(self.layers):
-            x = layer(x)
+            x = torch.baddbmm(param(layer.bias), x, param(layer.effective_weight()))
             if i < len(self.layers) - 1:
+                if self.norm_weight:
+                    x = F.layer_norm(x, x.shape[-1:])
+                    x = torch.addcmul(param(self.norm_bias[i]), x, param(self.norm_weight[i]))
                 x = F.silu(x)
         return x
 

@@ -72,7 +72,7 @@ class TDMPCModel(WorldModel):
         )
         self.reward_head = mlp([latent + act, *hidden, 1], nn.SiLU, norm=True)
         self.pi = mlp([latent, *hidden, 2 * act], nn.SiLU, norm=True)
-        self.q = EnsembleMLP(tc.num_q, [latent + act, *hidden, 1])
+        self.q = EnsembleMLP(tc.num_q, [latent + act, *hidden, 1], norm=tc.q_norm)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.register_buffer("q_scale", torch.ones(()))
         # The reward range seen in training: no discounted return can leave the range it
@@ -105,14 +105,18 @@ class TDMPCModel(WorldModel):
                 module.legacy = legacy
 
     # -- pieces ---------------------------------------------------------------------
-    def _q_raw(self, z: Tensor, a: Tensor, net: nn.Module | None = None) -> Tensor:
+    def _q_raw(
+        self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False
+    ) -> Tensor:
         """Q heads in symlog space, [num_q, B]: returns of any scale regress alike."""
         x = torch.cat([z, a], dim=-1)
         net = net or self.q
-        return net(x.expand(self.cfg.tdmpc.num_q, *x.shape))[..., 0]
+        return net(x.expand(self.cfg.tdmpc.num_q, *x.shape), frozen=frozen)[..., 0]
 
-    def _q_all(self, z: Tensor, a: Tensor, net: nn.Module | None = None) -> Tensor:
-        return symexp(self._q_raw(z, a, net))
+    def _q_all(
+        self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False
+    ) -> Tensor:
+        return symexp(self._q_raw(z, a, net, frozen))
 
     def _pi(self, z: Tensor, sample: bool) -> tuple[Tensor, Tensor]:
         return squashed_gaussian(self.pi(z), sample)
@@ -195,7 +199,7 @@ class TDMPCModel(WorldModel):
         # latents, through detached Q weights so only pi learns from this term.
         pz = torch.stack(zs[:-1], 1).detach().flatten(0, 1)
         pi_a, log_prob = self._pi(pz, sample=True)
-        q_pi = self._q_all(pz, pi_a, _Frozen(self.q)).mean(0)
+        q_pi = self._q_all(pz, pi_a, frozen=True).mean(0)
         if self.training:
             q_range = torch.quantile(q_pi, 0.95) - torch.quantile(q_pi, 0.05)
             self.q_scale.lerp_(q_range.detach().clamp_min(1.0), 0.01)
@@ -236,18 +240,3 @@ class TDMPCModel(WorldModel):
         tau = self.cfg.tdmpc.tau
         for target, source in zip(self.q_target.parameters(), self.q.parameters(), strict=True):
             target.lerp_(source, tau)
-
-
-class _Frozen(nn.Module):
-    """Runs an EnsembleMLP with detached weights: gradients reach its input only."""
-
-    def __init__(self, net: EnsembleMLP) -> None:
-        super().__init__()
-        self.net = net
-
-    def forward(self, x: Tensor) -> Tensor:
-        for i, layer in enumerate(self.net.layers):
-            x = torch.baddbmm(layer.bias.detach(), x, layer.effective_weight().detach())
-            if i < len(self.net.layers) - 1:
-                x = F.silu(x)
-        return x
