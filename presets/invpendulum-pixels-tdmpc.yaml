@@ -15,7 +15,10 @@ model:
   latent_dim: 512          # TD-MPC2's: 32 channels x 4x4 cells of the last conv
   batch_size: 64
   updates: 250
+  tdmpc:
+    q_norm: false          # as its README row was measured (before Q's LayerNorm)
 plan:
+  horizon: 5               # not invpendulum-tdmpc's 3: the horizon its row was measured with
   samples: 256
   elites: 32
   iterations: 2            # 3.8 GFLOP per action: 38-45 ms on 2 threads, 4 took 80-86 (README)

@@ -14,7 +14,7 @@ model:
   updates: 250
   discount: 0.99
 plan:
-  horizon: 5             # measured: 10 x 128 plans reached 950 once (seed 1, 1,200 steps) and fell back
+  horizon: 3             # TD-MPC2's; with Q's LayerNorm 5 steps let plans game the model (README)
   samples: 256
   elites: 32
   discount: 0.99
