@@ -1,7 +1,8 @@
 """`tdmpc`: a TD-MPC2-style latent model, trained jointly over a short horizon.
 
 encoder (MLP for state, CNN for pixels) -> SimNorm latent z; dynamics d(z, a) -> z';
-reward R(z, a); an ensemble of Q(z, a) with slow targets (two sampled for the min);
+reward R(z, a); an ensemble of Q(z, a) with slow targets (two sampled for the min) and,
+as TD-MPC2's, a LayerNorm after each hidden layer (`q_norm`: without it the prior saturates);
 a tanh-Gaussian policy prior pi(z). Losses over H steps, weighted rho^t: latent
 consistency with the encoder of the real next observation, reward regression, TD
 targets for Q, and a policy that maximizes Q with an entropy bonus. Reward and Q heads
