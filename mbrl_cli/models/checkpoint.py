@@ -86,7 +86,7 @@ class ModelCheckpoint:
 def _as_trained(model_config: dict[str, Any]) -> dict[str, Any]:
     """Settings whose default changed since a checkpoint was saved, set as it was trained:
     `tdmpc.q_norm` (LayerNorm in Q) did not exist before it defaulted to on."""
-    tdmpc = dict(model_config.get("tdmpc") or {})
+    tdmpc = model_config.get("tdmpc") or {}
     if model_config.get("kind") == "tdmpc" and "q_norm" not in tdmpc:
         return {**model_config, "tdmpc": {**tdmpc, "q_norm": False}}
     return model_config

@@ -89,7 +89,10 @@ class EnsembleLinear(nn.Module):
         sigma = torch.einsum("eo,eio,ei->e", u.detach(), w, v)
         return w / sigma.clamp_min(1e-6)[:, None, None]
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, frozen: bool = False) -> Tensor:
+        """`frozen`: detached weights, so gradients reach the input only."""
+        if frozen:
+            return torch.baddbmm(self.bias.detach(), x, self.effective_weight().detach())
         return torch.baddbmm(self.bias, x, self.effective_weight())
 
 
@@ -121,15 +124,14 @@ class EnsembleMLP(nn.Module):
         """`frozen` runs on detached weights: gradients reach the input only (a critic
         that an actor climbs without moving it)."""
 
-        def param(p: Tensor) -> Tensor:
-            return p.detach() if frozen else p
-
         for i, layer in enumerate(self.layers):
-            x = torch.baddbmm(param(layer.bias), x, param(layer.effective_weight()))
+            x = layer(x, frozen)
             if i < len(self.layers) - 1:
                 if self.norm_weight:
-                    x = F.layer_norm(x, x.shape[-1:])
-                    x = torch.addcmul(param(self.norm_bias[i]), x, param(self.norm_weight[i]))
+                    weight, bias = self.norm_weight[i], self.norm_bias[i]
+                    if frozen:
+                        weight, bias = weight.detach(), bias.detach()
+                    x = torch.addcmul(bias, F.layer_norm(x, x.shape[-1:]), weight)
                 x = F.silu(x)
         return x
 
