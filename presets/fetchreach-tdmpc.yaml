@@ -16,7 +16,6 @@ model:
   goal_relabel: 0.8        # HER's "future" share: the sparse reward alone gave 11 rewarding steps in 5,000
   tdmpc:
     reward_coef: 1.0       # the plan lives on the reward head: at 0.1 it stayed blurry (success 0.0)
-    q_norm: false          # as its README row was measured (before Q's LayerNorm)
 plan:
   horizon: 5               # 5 steps of up to 5 cm: most goals (within 15 cm per axis) are in reach
   use_value: false         # measured: the learned value steered plans away from the goal

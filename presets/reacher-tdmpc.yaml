@@ -13,7 +13,6 @@ model:
   tdmpc:
     tau: 0.01              # not pendulum-tdmpc's 0.005: the rate this preset was measured with
     normalize_obs: true    # joint speeds (~10) beside fingertip offsets (~0.1)
-    q_norm: false          # as its README row was measured (before Q's LayerNorm)
   updates: 500
   discount: 0.95
 plan:
