@@ -7,8 +7,10 @@ Each seed is a separate `mbrl run` (a fresh process). Evaluation is the preset's
 the mean return of `evaluate.episodes` episodes at fixed seeds, after each loop pass.
 With --vs-sac (needs `pip install -e .[sac]`), stable-baselines3 SAC with default
 settings runs on the same task and seeds, evaluated every 1,000 steps on 5 episodes,
-and the ratio of the medians is printed. `--jobs 2` runs two at a time (preset seeds and
-SAC seeds alike), each pinned to half the cores with as many threads.
+and the ratio of the medians is printed (`sac_over_mbrl`; when SAC's median seed
+never reaches the target, null, and `sac_over_mbrl_at_least` from --sac-steps). A
+median seed that never reaches it gives a null median. `--jobs 2` runs two at a time
+(preset seeds and SAC seeds alike), each pinned to half the cores with as many threads.
 """
 
 from __future__ import annotations
@@ -35,6 +37,13 @@ from mbrl_cli.config import resolve_config
 
 def steps_to_target(history: list[tuple[int, float]], target: float) -> int | None:
     return next((step for step, value in sorted(history) if value >= target), None)
+
+
+def _median_steps(reached: list[int | None]) -> float | None:
+    """The median of steps to target, a seed that never got there counting as the most;
+    None when the median seed itself never got there (strict JSON has no Infinity)."""
+    median = statistics.median([s if s is not None else float("inf") for s in reached])
+    return None if median == float("inf") else median
 
 
 @dataclass
@@ -240,7 +249,7 @@ def main() -> None:
     reached = [steps_to_target(r.get("history", []), target) for r in runs]
     for run, steps in zip(runs, reached, strict=True):
         run["steps_to_target"] = steps
-    finite = [s if s is not None else float("inf") for s in reached]
+    median = _median_steps(reached)
     result = {
         "preset": args.preset,
         "env": config.env.id,
@@ -248,20 +257,23 @@ def main() -> None:
         "target": target,
         "seeds": seeds,
         "steps_to_target": reached,
-        "median_steps_to_target": statistics.median(finite),
+        "median_steps_to_target": median,
         "runs": runs,
         "wall_s": time.perf_counter() - started,
         "jobs": args.jobs,
     }
     if args.vs_sac:
         sac_steps = [steps_to_target(r.get("history", []), target) for r in sac]
-        sac_median = statistics.median([s if s is not None else float("inf") for s in sac_steps])
+        sac_median = _median_steps(sac_steps)
         result["sac"] = {
             "steps_to_target": sac_steps,
             "median_steps_to_target": sac_median,
             "runs": sac,
         }
-        result["sac_over_mbrl"] = sac_median / result["median_steps_to_target"]
+        both = sac_median is not None and median is not None
+        result["sac_over_mbrl"] = sac_median / median if both else None
+        if sac_median is None and median is not None:  # SAC's median seed ran out of steps
+            result["sac_over_mbrl_at_least"] = args.sac_steps / median
     print(json.dumps(result, indent=2, default=str))
 
 
