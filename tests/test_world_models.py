@@ -310,7 +310,7 @@ def test_tdmpc_checkpoint_from_before_strided_simnorm_loads_as_trained() -> None
     assert not any(m.legacy for m in simnorms)
 
 
-def test_tdmpc_checkpoint_from_before_q_norm_loads_without_it(tmp_path) -> None:
+def test_tdmpc_checkpoint_from_before_q_norm_loads_without_it() -> None:
     cfg = ModelConfig(kind="tdmpc", hidden=32, layers=2, latent_dim=16, tdmpc={"q_norm": False})
     checkpoint = ModelCheckpoint.fresh(cfg, linear_spec(), CPU)
     payload = checkpoint.payload()

@@ -91,9 +91,10 @@ class EnsembleLinear(nn.Module):
 
     def forward(self, x: Tensor, frozen: bool = False) -> Tensor:
         """`frozen`: detached weights, so gradients reach the input only."""
+        bias, weight = self.bias, self.effective_weight()
         if frozen:
-            return torch.baddbmm(self.bias.detach(), x, self.effective_weight().detach())
-        return torch.baddbmm(self.bias, x, self.effective_weight())
+            bias, weight = bias.detach(), weight.detach()
+        return torch.baddbmm(bias, x, weight)
 
 
 class EnsembleMLP(nn.Module):
@@ -123,7 +124,6 @@ class EnsembleMLP(nn.Module):
     def forward(self, x: Tensor, frozen: bool = False) -> Tensor:
         """`frozen` runs on detached weights: gradients reach the input only (a critic
         that an actor climbs without moving it)."""
-
         for i, layer in enumerate(self.layers):
             x = layer(x, frozen)
             if i < len(self.layers) - 1:
