@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 import yaml
@@ -92,3 +93,36 @@ def test_presets_command_lists_names(cli) -> None:
     assert listed.exit_code == 0
     assert listed.stdout.splitlines()[0].split()[0] in [p.name for p in list_presets()]
     assert any(line.startswith("quickstart ") for line in listed.stdout.splitlines())
+
+
+def _fields(model: type, prefix: str = ""):
+    from pydantic import BaseModel
+
+    for name, field in model.model_fields.items():
+        yield f"{prefix}{name}", field
+        if isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel):
+            yield from _fields(field.annotation, f"{prefix}{name}.")
+
+
+def test_every_config_field_and_section_says_what_it_means() -> None:
+    from mbrl_cli.config import RunConfig
+
+    undescribed = [address for address, field in _fields(RunConfig) if not field.description]
+    assert undescribed == []
+
+
+@pytest.mark.parametrize(
+    ("overrides", "named"),
+    [
+        (["plan.elites=300", "plan.samples=200"], "plan.elites (300) must not exceed plan.samples"),
+        (["plan.min_std=3", "plan.max_std=2"], "plan.min_std (3.0) must not exceed plan.max_std"),
+        (["model.latent_dim=60"], "model.latent_dim (60) must be a multiple of model.tdmpc"),
+        (["plan.discount=0.9"], "plan.discount (0.9) must equal model.discount (0.98)"),
+    ],
+)
+def test_rules_between_config_values_are_refused_at_resolution(
+    overrides: list[str], named: str
+) -> None:
+    """`mbrl config show` refuses what a run would refuse, before anything is built."""
+    with pytest.raises(UserError, match=re.escape(named)):
+        resolve_config("pendulum-tdmpc", overrides)

@@ -121,8 +121,8 @@ def _validation_message(exc: ValidationError) -> str:
         address = ".".join(str(p) for p in error["loc"]) or "config"
         if error["type"] == "extra_forbidden":
             problems.append(f"{address}: unknown key")
-        elif error["type"] == "value_error" and not error["loc"]:  # a check across sections
-            problems.append(str(error["ctx"]["error"]))
+        elif error["type"] == "value_error" and isinstance(error.get("input"), dict):
+            problems.append(str(error["ctx"]["error"]))  # a section's rule: it names its keys
         else:
             got = error.get("input")
             shown = "" if isinstance(got, dict) else f" (got {got!r})"

@@ -60,16 +60,16 @@ class EvaluateConfig(Section):
     in_loop: bool = Field(
         True,
         description="Evaluate inside a pipeline's loop; off: only the evaluations outside it "
-        "(the final one), which a short demo spends its time on.",
+        "(the final one).",
     )
     batched: bool = Field(
         False,
         description="Run the episodes side by side, the policy acting for all of them in one "
-        "batched call per step (a planner: about 2x the throughput on 2 cores). The random "
-        "draws differ from one episode at a time, so returns differ within noise.",
+        "batched call per step. The random draws differ from one episode at a time, so "
+        "returns differ within noise.",
     )
     video: bool = Field(False, description="Log a GIF of the first evaluation episode.")
-    video_fps: int = Field(20, ge=1, le=60)
+    video_fps: int = Field(20, ge=1, le=60, description="Frames per second of the GIF.")
 
 
 class MlpModelConfig(Section):
@@ -87,29 +87,31 @@ class TDMPCModelConfig(Section):
     num_q: int = Field(5, ge=2, le=10, description="Q ensemble; two are sampled for the min.")
     horizon: int = Field(3, ge=1, le=16, description="Training horizon of the joint losses.")
     rho: float = Field(0.5, gt=0.0, le=1.0, description="Per-step decay of loss weights.")
-    consistency_coef: float = Field(20.0, ge=0.0)
-    reward_coef: float = Field(0.1, ge=0.0)
-    value_coef: float = Field(0.1, ge=0.0)
-    entropy_coef: float = Field(1e-4, ge=0.0)
+    consistency_coef: float = Field(
+        20.0, ge=0.0, description="Weight of the latent consistency loss (imagined vs encoded)."
+    )
+    reward_coef: float = Field(0.1, ge=0.0, description="Weight of the reward loss.")
+    value_coef: float = Field(0.1, ge=0.0, description="Weight of the Q (TD) loss.")
+    entropy_coef: float = Field(
+        1e-4, ge=0.0, description="Entropy bonus of the policy prior, against its collapse."
+    )
     q_norm: bool = Field(
         True,
-        description="LayerNorm after each hidden layer of the Q ensemble, as TD-MPC2's Q. "
-        "Without it Q's action gap is small and the policy prior saturates at one action "
-        "bound for every state (its tanh then passes no gradient to turn it back).",
+        description="LayerNorm after each hidden layer of the Q ensemble, as TD-MPC2's Q; "
+        "off: plain hidden layers.",
     )
     tau: float = Field(0.01, gt=0.0, le=1.0, description="Target Q update rate.")
     normalize_obs: bool = Field(
         False,
         description="State observations: standardize each feature by the mean and std of the "
-        "first fit's data (then fixed), so features on scales 100x apart (Reacher: joint "
-        "speeds ~10, fingertip offsets ~0.1) weigh alike in the encoder.",
+        "first fit's data (then fixed), so features on different scales weigh alike in the "
+        "encoder.",
     )
     pixel_encoder: Literal["spatial", "dense"] = Field(
         "spatial",
         description="Pixels: 'spatial' = TD-MPC2's encoder, whose last conv features are the "
         "latent (latent_dim a multiple of 16) and whose training frames are randomly shifted "
-        "by up to 3 pixels; 'dense' = 4 stride-2 convs and a linear layer to the latent (its "
-        "latents collapse onto one code: benchmarks/pixel_latents.py).",
+        "by up to 3 pixels; 'dense' = 4 stride-2 convs and a linear layer to the latent.",
     )
     episodic: bool = Field(
         False,
@@ -120,8 +122,7 @@ class TDMPCModelConfig(Section):
         0.1,
         ge=0.0,
         lt=1.0,
-        description="episodic: share of each batch drawn from windows ending in a termination "
-        "(one per episode, so rare once episodes are long).",
+        description="episodic: share of each batch drawn from windows ending in a termination.",
     )
 
 
@@ -131,24 +132,30 @@ class RSSMModelConfig(Section):
     classes: int = Field(16, ge=2, description="Classes per latent (DreamerV3: 32).")
     unimix: float = Field(0.01, ge=0.0, lt=1.0, description="Uniform mix into the categoricals.")
     cnn_depth: int = Field(16, ge=4, description="Conv encoder/decoder depth (DreamerV1: 32).")
-    free_nats: float = Field(1.0, ge=0.0)
+    free_nats: float = Field(1.0, ge=0.0, description="KL below this many nats is not penalized.")
     kl_dynamics: float = Field(0.5, ge=0.0, description="KL balancing: prior towards posterior.")
     kl_representation: float = Field(0.1, ge=0.0, description="Posterior towards prior.")
     seq_len: int = Field(50, ge=2, le=500, description="Training sequence length.")
 
 
 class ModelConfig(Section):
-    kind: Literal["mlp", "tdmpc", "rssm"] = Field("mlp", description="World model kind.")
+    kind: str = Field(
+        "mlp",
+        description="World model kind: mlp (state dynamics), tdmpc (latent model with Q and a "
+        "policy prior) or rssm (Dreamer's recurrent state-space model).",
+    )
     hidden: int = Field(200, ge=8, description="Hidden units of the MLPs.")
     layers: int = Field(3, ge=1, le=8, description="Hidden layers of the MLPs.")
     latent_dim: int = Field(64, ge=2, description="Latent size (tdmpc; rssm uses deter+stoch).")
-    lr: float = Field(1e-3, gt=0.0, le=1.0)
-    weight_decay: float = Field(0.0, ge=0.0)
-    batch_size: int = Field(256, ge=1)
+    lr: float = Field(1e-3, gt=0.0, le=1.0, description="AdamW learning rate of the world model.")
+    weight_decay: float = Field(0.0, ge=0.0, description="AdamW weight decay.")
+    batch_size: int = Field(256, ge=1, description="Training windows per gradient update.")
     updates: int = Field(500, ge=0, description="Gradient updates per fit (tdmpc, rssm).")
-    grad_clip: float = Field(20.0, gt=0.0)
+    grad_clip: float = Field(20.0, gt=0.0, description="Max global gradient norm per update.")
     val_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="Held-out episodes.")
-    discount: float = Field(0.99, gt=0.0, le=1.0)
+    discount: float = Field(
+        0.99, gt=0.0, le=1.0, description="Discount of the model's own value (tdmpc's Q)."
+    )
     goal_relabel: float = Field(
         0.0,
         ge=0.0,
@@ -156,9 +163,18 @@ class ModelConfig(Section):
         description="Goal tasks: fraction of training windows given a goal reached later "
         "in their episode, rewards recomputed by the task (hindsight relabeling).",
     )
-    mlp: MlpModelConfig = MlpModelConfig()
-    tdmpc: TDMPCModelConfig = TDMPCModelConfig()
-    rssm: RSSMModelConfig = RSSMModelConfig()
+    mlp: MlpModelConfig = Field(MlpModelConfig(), description="Settings of kind mlp.")
+    tdmpc: TDMPCModelConfig = Field(TDMPCModelConfig(), description="Settings of kind tdmpc.")
+    rssm: RSSMModelConfig = Field(RSSMModelConfig(), description="Settings of kind rssm.")
+
+    @model_validator(mode="after")
+    def _simnorm_groups_fit_the_latent(self) -> ModelConfig:
+        if self.kind == "tdmpc" and self.latent_dim % self.tdmpc.simnorm_group:
+            raise ValueError(
+                f"model.latent_dim ({self.latent_dim}) must be a multiple of "
+                f"model.tdmpc.simnorm_group ({self.tdmpc.simnorm_group})"
+            )
+        return self
 
 
 class DreamConfig(Section):
@@ -177,9 +193,11 @@ class PlanConfig(Section):
     method: Literal["mppi", "cem"] = Field("mppi", description="Sampling-based planner.")
     horizon: int = Field(3, ge=1, le=100, description="Planning horizon H (TD-MPC2: 3).")
     use_value: bool = Field(True, description="Add gamma^H V(z_H) to each plan's score.")
-    iterations: int = Field(6, ge=1, le=50)
+    iterations: int = Field(
+        6, ge=1, le=50, description="Refits of the sampling distribution per action."
+    )
     samples: int = Field(512, ge=2, description="Candidate action sequences per iteration.")
-    elites: int = Field(64, ge=1)
+    elites: int = Field(64, ge=1, description="Best candidates the distribution is refitted to.")
     policy_samples: int = Field(24, ge=0, description="Candidates drawn from the policy prior.")
     temperature: float = Field(0.5, gt=0.0, description="MPPI: weight exp(T * (score - max)).")
     mppi_action: Literal["mean", "elite"] = Field(
@@ -188,33 +206,53 @@ class PlanConfig(Section):
         "the weights (TD-MPC2's choice), which commits to one mode where the elites split "
         "between two (push left or right) that the mean would average into neither.",
     )
-    min_std: float = Field(0.05, gt=0.0)
-    max_std: float = Field(2.0, gt=0.0)
+    min_std: float = Field(0.05, gt=0.0, description="Floor of the sampling std per action.")
+    max_std: float = Field(
+        2.0, gt=0.0, description="Sampling std of the first iteration (and cap)."
+    )
     momentum: float = Field(0.0, ge=0.0, lt=1.0, description="CEM: keep this much of the old mean.")
     warm_start: bool = Field(True, description="Start from the previous step's plan, shifted.")
-    discount: float = Field(0.99, gt=0.0, le=1.0)
+    discount: float = Field(
+        0.99, gt=0.0, le=1.0, description="Discount of predicted rewards along a plan."
+    )
     episodes: int = Field(1, ge=1, description="Episodes the plan stage acts for.")
+
+    @model_validator(mode="after")
+    def _sampling_is_consistent(self) -> PlanConfig:
+        if self.elites > self.samples:
+            raise ValueError(
+                f"plan.elites ({self.elites}) must not exceed plan.samples ({self.samples})"
+            )
+        if self.min_std > self.max_std:
+            raise ValueError(
+                f"plan.min_std ({self.min_std}) must not exceed plan.max_std ({self.max_std})"
+            )
+        return self
 
 
 class ActorConfig(Section):
     horizon: int = Field(15, ge=1, le=200, description="Imagination horizon (Dreamer: 15).")
     use_value: bool = Field(True, description="off: returns are truncated reward sums (myopic).")
     return_lambda: float = Field(0.95, ge=0.0, le=1.0, description="lambda of the lambda-returns.")
-    discount: float = Field(0.99, gt=0.0, le=1.0)
+    discount: float = Field(
+        0.99, gt=0.0, le=1.0, description="Discount of the imagined returns and the critic."
+    )
     updates: int = Field(100, ge=0, description="Actor-critic updates per train-actor call.")
     batch_size: int = Field(256, ge=1, description="Real start latents per update.")
-    hidden: int = Field(256, ge=8)
-    layers: int = Field(2, ge=1, le=6)
-    actor_lr: float = Field(3e-4, gt=0.0)
-    critic_lr: float = Field(3e-4, gt=0.0)
-    entropy_coef: float = Field(3e-4, ge=0.0)
-    slow_critic_tau: float = Field(0.02, gt=0.0, le=1.0)
+    hidden: int = Field(256, ge=8, description="Hidden units of the actor and critic MLPs.")
+    layers: int = Field(2, ge=1, le=6, description="Hidden layers of the actor and critic.")
+    actor_lr: float = Field(3e-4, gt=0.0, description="Adam learning rate of the actor.")
+    critic_lr: float = Field(3e-4, gt=0.0, description="Adam learning rate of the critic.")
+    entropy_coef: float = Field(3e-4, ge=0.0, description="Entropy bonus of the actor.")
+    slow_critic_tau: float = Field(
+        0.02, gt=0.0, le=1.0, description="Update rate of the slow critic that gives targets."
+    )
     critic_symlog: bool = Field(
         False,
-        description="The critic regresses symlog(return) (DreamerV3): returns of 100 train "
-        "as gently as returns of 1.",
+        description="The critic regresses symlog(return) (DreamerV3), so large returns train "
+        "as gently as small ones.",
     )
-    grad_clip: float = Field(100.0, gt=0.0)
+    grad_clip: float = Field(100.0, gt=0.0, description="Max gradient norm of actor and critic.")
 
 
 class LoopConfig(Section):
@@ -224,8 +262,7 @@ class LoopConfig(Section):
     stop_at_target: bool = Field(
         False,
         description="End the loop at the first evaluation that reaches the preset's target "
-        "(real_steps_to_target is unchanged; a sample-efficiency benchmark spends no compute "
-        "past it). The pipeline's steps after the loop still run.",
+        "(real_steps_to_target is unchanged). The pipeline's steps after the loop still run.",
     )
 
 
@@ -257,16 +294,30 @@ class RunConfig(Section):
     target_success: float | None = Field(
         None, ge=0.0, le=1.0, description="Goal tasks: the success rate that counts as reached."
     )
-    env: EnvConfig = EnvConfig()
-    collect: CollectConfig = CollectConfig()
-    evaluate: EvaluateConfig = EvaluateConfig()
-    loop: LoopConfig = LoopConfig()
-    model: ModelConfig = ModelConfig()
-    dream: DreamConfig = DreamConfig()
-    plan: PlanConfig = PlanConfig()
-    actor: ActorConfig = ActorConfig()
-    checkpoint: CheckpointConfig = CheckpointConfig()
-    inputs: InputsConfig = InputsConfig()
+    env: EnvConfig = Field(EnvConfig(), description="The task and how it is observed.")
+    collect: CollectConfig = Field(
+        CollectConfig(), description="collect: real steps gathered with a behaviour policy."
+    )
+    evaluate: EvaluateConfig = Field(
+        EvaluateConfig(), description="evaluate: real returns of a policy on fixed seeds."
+    )
+    loop: LoopConfig = Field(LoopConfig(), description="A pipeline's online loop.")
+    model: ModelConfig = Field(ModelConfig(), description="fit-model: the world model.")
+    dream: DreamConfig = Field(
+        DreamConfig(), description="dream: open-loop rollouts of the model against reality."
+    )
+    plan: PlanConfig = Field(
+        PlanConfig(), description="The planner (MPPI/CEM in latent space) wherever it acts."
+    )
+    actor: ActorConfig = Field(
+        ActorConfig(), description="train-actor: the actor-critic trained in imagination."
+    )
+    checkpoint: CheckpointConfig = Field(
+        CheckpointConfig(), description="Pipeline checkpoints for --resume."
+    )
+    inputs: InputsConfig = Field(
+        InputsConfig(), description="Artifacts a run starts from instead of making them."
+    )
 
     @model_validator(mode="after")
     def _stop_needs_a_target(self) -> RunConfig:
@@ -274,4 +325,16 @@ class RunConfig(Section):
             raise ValueError("loop.stop_at_target needs target_return or target_success")
         if self.loop.stop_at_target and not self.evaluate.in_loop:
             raise ValueError("loop.stop_at_target needs evaluate.in_loop: the loop stops on one")
+        return self
+
+    @model_validator(mode="after")
+    def _plans_discount_as_their_value(self) -> RunConfig:
+        """A plan's end value gamma^H V(z_H) is only a return if V was learned with the
+        plan's discount."""
+        uses_model_value = self.plan.use_value and self.model.kind == "tdmpc"
+        if uses_model_value and self.plan.discount != self.model.discount:
+            raise ValueError(
+                f"plan.discount ({self.plan.discount}) must equal model.discount "
+                f"({self.model.discount}): the plans' end value was learned with it"
+            )
         return self

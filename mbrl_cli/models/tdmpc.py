@@ -50,8 +50,6 @@ class TDMPCModel(WorldModel):
     def __init__(self, cfg: ModelConfig, spec: EnvSpec) -> None:
         super().__init__()
         tc = cfg.tdmpc
-        if cfg.latent_dim % tc.simnorm_group:
-            raise ValueError("model.latent_dim must be a multiple of model.tdmpc.simnorm_group")
         self.cfg = cfg
         self.latent_dim = cfg.latent_dim
         self.action_dim = spec.action_dim

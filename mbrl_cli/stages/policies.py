@@ -40,8 +40,6 @@ def check_acting(config: RunConfig, stages: Iterable[str], inputs: Iterable[str]
             "plan.use_value=true needs a value: model.kind=tdmpc, or a critic from "
             "train-actor (or --actor); else set plan.use_value=false"
         )
-    if config.plan.elites > config.plan.samples:
-        raise UserError("plan.elites must not exceed plan.samples")
 
 
 def build_policy(
