@@ -27,7 +27,7 @@ from mbrl_cli.config import resolve_config
 from mbrl_cli.envs import describe_env, make_env
 from mbrl_cli.models.checkpoint import ModelCheckpoint
 from mbrl_cli.policies import RandomPolicy
-from mbrl_cli.stages.rollout import collect_steps
+from mbrl_cli.policies.rollout import collect_steps
 
 CPU = torch.device("cpu")
 VARIANTS = {

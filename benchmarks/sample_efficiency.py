@@ -30,9 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from mlflow.tracking import MlflowClient
-
 from mbrl_cli.config import resolve_config
+from mbrl_cli.tracking import MetricPoint, TrackingStore
 
 
 def steps_to_target(history: list[tuple[int, float]], target: float) -> int | None:
@@ -134,12 +133,11 @@ def preset_job(preset: str, seed: int, overrides: list[str], uri: str, metric: s
 
     def read(stdout: str, wall: float) -> dict:
         summary = json.loads(stdout)
-        client = MlflowClient(tracking_uri=uri)
-        history = [
-            (int(m.step), m.value) for m in client.get_metric_history(summary["run_id"], metric)
-        ]
-        parent = client.get_run(summary["run_id"]).data.metrics
-        planning = [m.value for m in _stage_metric(client, summary["run_id"], "plan/ms_per_action")]
+        store = TrackingStore(uri)
+        history = [(p.step, p.value) for p in store.metric_history(summary["run_id"], metric)]
+        parent = store.get_run(summary["run_id"]).metrics
+        planning = [p.value for p in _stage_metric(store, summary["run_id"], "plan/ms_per_action")]
+        store.close()
         return {
             "seed": seed,
             "run_id": summary["run_id"],
@@ -160,14 +158,10 @@ def sac_job(env_id: str, seed: int, total_steps: int, target: float, success: bo
     return Job(seed, command, lambda stdout, wall: json.loads(stdout))
 
 
-def _stage_metric(client: MlflowClient, parent_id: str, key: str) -> list:
-    run = client.get_run(parent_id)
-    children = client.search_runs(
-        [run.info.experiment_id], f"tags.mlflow.parentRunId = '{parent_id}'"
-    )
+def _stage_metric(store: TrackingStore, parent_id: str, key: str) -> list[MetricPoint]:
     out = []
-    for child in children:
-        out.extend(client.get_metric_history(child.info.run_id, key))
+    for child in store.child_runs(parent_id):
+        out.extend(store.metric_history(child.run_id, key))
     return out
 
 

@@ -23,8 +23,8 @@ from mbrl_cli.data.sequences import SequenceSampler
 from mbrl_cli.envs import describe_env, make_env
 from mbrl_cli.models.checkpoint import ModelCheckpoint
 from mbrl_cli.policies import RandomPolicy
+from mbrl_cli.policies.rollout import collect_steps
 from mbrl_cli.stages.dream import dream_throughput
-from mbrl_cli.stages.rollout import collect_steps
 
 CPU = torch.device("cpu")
 

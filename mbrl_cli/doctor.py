@@ -111,7 +111,7 @@ def _tiny_fit(seed: int) -> list[float]:
     from mbrl_cli.models.checkpoint import ModelCheckpoint
     from mbrl_cli.pipeline.engine import seed_everything
     from mbrl_cli.policies import RandomPolicy
-    from mbrl_cli.stages.rollout import collect_steps
+    from mbrl_cli.policies.rollout import collect_steps
 
     seed_everything(seed)
     rng = np.random.default_rng(seed)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import matplotlib
 
@@ -11,8 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-if TYPE_CHECKING:
-    from mbrl_cli.sweep.summary import Interval
+# One summarized cell on a plot: its x (a number, or a label for bars), mean, low, high.
+Point = tuple[Any, float, float, float]
 
 
 def open_loop_error_plot(
@@ -62,7 +62,7 @@ def plan_paths_plot(
 
 
 def sweep_plot(
-    lines: dict[str, list[tuple[Any, Interval]]],
+    lines: dict[str, list[Point]],
     x_key: str | None,
     y_label: str,
     path: Path,
@@ -72,23 +72,20 @@ def sweep_plot(
     fig, ax = plt.subplots(figsize=(6.5, 4))
     if x_key is None:
         (points,) = lines.values()
-        labels = [str(x) for x, _ in points]
-        means = np.array([iv.mean for _, iv in points])
-        low = means - np.array([iv.low for _, iv in points])
-        high = np.array([iv.high for _, iv in points]) - means
+        labels = [str(x) for x, *_ in points]
+        means = np.array([mean for _, mean, _, _ in points])
+        low = means - np.array([lo for _, _, lo, _ in points])
+        high = np.array([hi for *_, hi in points]) - means
         ax.bar(range(len(points)), means, yerr=[low, high], capsize=4, color="tab:blue")
         ax.set_xticks(range(len(points)), labels, rotation=20, ha="right", fontsize=7)
     else:
         for label, points in lines.items():
             points = sorted(points, key=lambda p: p[0])
-            xs = np.array([x for x, _ in points], dtype=float)
-            means = np.array([iv.mean for _, iv in points])
+            xs = np.array([x for x, *_ in points], dtype=float)
+            means = np.array([mean for _, mean, _, _ in points])
             ax.plot(xs, means, marker="o", label=label or y_label)
             ax.fill_between(
-                xs,
-                [iv.low for _, iv in points],
-                [iv.high for _, iv in points],
-                alpha=0.2,
+                xs, [lo for _, _, lo, _ in points], [hi for *_, hi in points], alpha=0.2
             )
         ax.set_xlabel(x_key)
         ax.legend(fontsize=7)

@@ -131,7 +131,7 @@ class _RecordingRandomPolicy:
 def test_episodes_side_by_side_route_each_action_to_its_own_env() -> None:
     """InvertedPendulum under random actions falls at different times: an ended episode
     leaves the batch, and each recorded episode replays exactly in a fresh env."""
-    from mbrl_cli.stages.rollout import run_episodes_side_by_side
+    from mbrl_cli.policies.rollout import run_episodes_side_by_side
 
     cfg = EnvConfig(id="InvertedPendulum-v5")
     envs = [make_env(cfg) for _ in range(4)]

@@ -54,7 +54,7 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None
     resumed = _finish(_mbrl("run", "--resume", killed, uri=uri))
     assert resumed == killed  # the same MLflow run goes on
     assert store.run_status(killed) == "FINISHED"
-    assert store.get_run(killed).data.tags["mbrl.resumed_from"].startswith("ckpt-")
+    assert store.get_run(killed).tags["mbrl.resumed_from"].startswith("ckpt-")
     # every metric's whole history equal: nothing logged twice, nothing missing
     assert (
         metric_differences(run_tree_metrics(store, reference), run_tree_metrics(store, killed))
@@ -128,9 +128,9 @@ def test_nan_loss_fails_the_run_and_keeps_a_loadable_checkpoint(cli, client, tra
 
 def test_a_kill_while_writing_a_checkpoint_leaves_the_last_one(tmp_path, monkeypatch) -> None:
     from mbrl_cli.data import Episodes
+    from mbrl_cli.loop.state import LoopState
     from mbrl_cli.pipeline import checkpoint
     from mbrl_cli.pipeline.checkpoint import Position, write_checkpoint
-    from mbrl_cli.pipeline.state import LoopState
     from tests.systems import linear_episodes
 
     state = LoopState.fresh(0)
@@ -152,8 +152,8 @@ def test_a_kill_while_writing_a_checkpoint_leaves_the_last_one(tmp_path, monkeyp
 
 def test_a_tampered_pipeline_checkpoint_is_refused(tmp_path) -> None:
     from mbrl_cli.errors import UserError
+    from mbrl_cli.loop.state import LoopState
     from mbrl_cli.pipeline.checkpoint import Position, write_checkpoint
-    from mbrl_cli.pipeline.state import LoopState
     from tests.systems import linear_episodes
 
     state = LoopState.fresh(0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from mbrl_cli.pipeline.cache import REUSED_TAG
+from mbrl_cli.tracking.tags import REUSED_FROM as REUSED_TAG
 
 OFFLINE = ["collect.steps=300", "model.updates=20", "model.hidden=32", "evaluate.episodes=1",
            "plan.samples=32", "plan.iterations=1", "plan.horizon=3"]  # fmt: skip

@@ -15,8 +15,8 @@ import pytest
 from mlflow.artifacts import download_artifacts
 from mlflow.tracking import MlflowClient
 
-from mbrl_cli.pipeline.cache import REUSED_TAG
 from mbrl_cli.sweep.grid import parse_grid, split_values
+from mbrl_cli.tracking.tags import REUSED_FROM as REUSED_TAG
 from tests.conftest import TINY, _free_port, wait_for_http, wait_for_runs
 
 GRID = ["plan.horizon=2,3", "plan.method=mppi,cem", "seed=0"]

@@ -15,8 +15,8 @@ from mbrl_cli.models.checkpoint import ModelCheckpoint
 from mbrl_cli.models.layers import ShiftedConvEncoder, SimNorm
 from mbrl_cli.models.tdmpc import TDMPCModel
 from mbrl_cli.policies import RandomPolicy
+from mbrl_cli.policies.rollout import collect_steps
 from mbrl_cli.stages.dream import open_loop_errors
-from mbrl_cli.stages.rollout import collect_steps
 from tests.conftest import TINY
 from tests.systems import linear_episodes, linear_spec, walled_episodes, walled_spec
 

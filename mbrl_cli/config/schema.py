@@ -319,9 +319,14 @@ class RunConfig(Section):
         InputsConfig(), description="Artifacts a run starts from instead of making them."
     )
 
+    @property
+    def has_target(self) -> bool:
+        """Whether evaluations are compared with a target (and real_steps_to_target logged)."""
+        return self.target_return is not None or self.target_success is not None
+
     @model_validator(mode="after")
     def _stop_needs_a_target(self) -> RunConfig:
-        if self.loop.stop_at_target and self.target_return is None and self.target_success is None:
+        if self.loop.stop_at_target and not self.has_target:
             raise ValueError("loop.stop_at_target needs target_return or target_success")
         if self.loop.stop_at_target and not self.evaluate.in_loop:
             raise ValueError("loop.stop_at_target needs evaluate.in_loop: the loop stops on one")

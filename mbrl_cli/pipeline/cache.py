@@ -23,12 +23,13 @@ import torch
 
 from mbrl_cli.config.schema import RunConfig
 from mbrl_cli.data.digests import META_NAME, file_digest
+from mbrl_cli.loop.state import Evaluation, LoopState
+from mbrl_cli.pipeline.artifacts import load_artifact
 from mbrl_cli.pipeline.provenance import code_digest
-from mbrl_cli.pipeline.state import Evaluation, LoopState
+from mbrl_cli.stages import STAGES
+from mbrl_cli.tracking import RunLog, TrackingStore
+from mbrl_cli.tracking import tags as tag
 
-KEY_TAG = "mbrl.stage_key"
-OUTPUTS_TAG = "mbrl.outputs"
-REUSED_TAG = "mbrl.reused_from"
 STATE_FILE = "stage_state.json"
 
 
@@ -100,3 +101,50 @@ def apply_state_after(state: LoopState, text: str) -> None:
             Evaluation(**{**evaluation, "env_steps": state.env_steps + evaluation["env_steps"]})
         )
     state.env_steps += int(saved["env_steps_spent"])
+
+
+class StageCache:
+    """The cache as one pipeline run uses it: keys its once-only steps, serves a FINISHED
+    run's result in place of running a step, and records each computed result for later."""
+
+    def __init__(self, store: TrackingStore, config: RunConfig, device: Any, reuse: bool) -> None:
+        self.store = store
+        self.config = config
+        self.device = device
+        self.reuse = reuse
+        self.reused_uris: dict[str, str] = {}  # artifact name -> the URI it was reused from
+
+    def key(self, stage: str, args: dict[str, Any], state: LoopState) -> str | None:
+        """None when some input has no key to vouch for it (made in the loop)."""
+        definition = STAGES[stage]
+        given = [n for n in definition.inputs if n in state.artifacts]
+        keys = {n: k for n in given if (k := state.artifact_keys.get(n)) is not None}
+        if len(keys) < len(given):
+            return None
+        return stage_key(self.config, stage, args, definition.reads(self.config), keys, state)
+
+    def serve(self, key: str, state: LoopState, run: RunLog) -> bool:
+        """Takes a cached stage's artifacts, RNG states and results instead of running it;
+        False when no FINISHED run has this key (or reuse is off)."""
+        hit = self.store.finished_stage_run(key) if self.reuse else None
+        if hit is None:
+            return False
+        outputs = [n for n in hit.tags.get(tag.OUTPUTS, "").split(",") if n]
+        for name in outputs:
+            uri = f"runs:/{hit.run_id}/{name}"
+            state.artifacts[name] = load_artifact(name, self.store.fetch_artifact(uri), self.device)
+            state.producers.pop(name, None)
+            state.artifact_keys[name] = f"{key}/{name}"
+            self.reused_uris[name] = uri
+        apply_state_after(state, self.store.read_text_artifact(hit.run_id, STATE_FILE))
+        run.set_tags({tag.REUSED_FROM: hit.run_id})
+        run.log_metrics(dict(hit.metrics), state.env_steps)
+        return True
+
+    def record(
+        self, key: str, run: RunLog, produced: list[str], state: LoopState, since: tuple[int, int]
+    ) -> None:
+        """Marks `run` as the computed result for `key`; `since` is (env steps, evaluations)
+        before the stage ran."""
+        run.set_tags({tag.STAGE_KEY: key, tag.OUTPUTS: ",".join(produced)})
+        run.log_text(state_after(state, *since), STATE_FILE)

@@ -24,8 +24,8 @@ import torch
 
 from mbrl_cli.data.digests import file_digest
 from mbrl_cli.errors import UserError
+from mbrl_cli.loop.state import Evaluation, LoopState
 from mbrl_cli.pipeline.artifacts import load_artifact
-from mbrl_cli.pipeline.state import Evaluation, LoopState
 
 LATEST = "LATEST"
 MANIFEST = "manifest.json"

@@ -4,16 +4,19 @@
 from __future__ import annotations
 
 import tempfile
-from dataclasses import dataclass
+from collections.abc import Iterable
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
 from mbrl_cli.config import resolve_config
 from mbrl_cli.config.schema import RunConfig
 from mbrl_cli.errors import UserError
 from mbrl_cli.tracking import TrackingStore
+from mbrl_cli.tracking import tags as tag
 
-INPUT_TAG_PREFIX = "mbrl.input."
+# Which artifact each learned policy acts from, and which stage makes it.
+NEEDS = {"planner": "model", "actor": "actor"}
+MADE_BY = {"fit-model": "model", "train-actor": "actor"}
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,43 @@ def _given_inputs(config: RunConfig, cli_inputs: dict[str, str] | None) -> dict[
     return {**from_config, **{k: v for k, v in (cli_inputs or {}).items() if v}}
 
 
+def check_model_kind(config: RunConfig) -> type:
+    """The registered class of `model.kind` (a UserError naming the known kinds if none)."""
+    from mbrl_cli.models import MODEL_KINDS
+
+    if config.model.kind not in MODEL_KINDS:
+        known = ", ".join(sorted(MODEL_KINDS))
+        raise UserError(f"model.kind: unknown kind '{config.model.kind}' (known: {known})")
+    return MODEL_KINDS[config.model.kind]
+
+
+def check_acting(config: RunConfig, stages: Iterable[str], inputs: Iterable[str]) -> None:
+    """Before any run opens: every policy a stage will use has what it acts from."""
+    from mbrl_cli.models import MODEL_KINDS
+
+    stages = list(stages)
+    available = set(inputs) | {MADE_BY[s] for s in stages if s in MADE_BY}
+    wanted = []
+    if "collect" in stages:
+        wanted.append(("collect.policy", config.collect.policy))
+    if "evaluate" in stages:
+        wanted.append(("evaluate.policy", config.evaluate.policy))
+    if "dream" in stages and config.dream.policy == "actor":
+        wanted.append(("dream.policy", "actor"))
+    for address, name in wanted:
+        need = NEEDS.get(name)
+        if need is not None and need not in available:
+            raise UserError(f"{address}={name} needs a {need} (--{need} or a stage that makes one)")
+    planning = "plan" in stages or "planner" in (config.collect.policy, config.evaluate.policy)
+    needs_critic = not check_model_kind(config).has_value and "actor" not in available
+    if planning and config.plan.use_value and needs_critic:
+        with_value = sorted(k for k, c in MODEL_KINDS.items() if c.has_value)
+        raise UserError(
+            f"plan.use_value=true needs a value: model.kind={' or '.join(with_value)}, or a "
+            "critic from train-actor (or --actor); else set plan.use_value=false"
+        )
+
+
 def build_runner(launch: Launch, store: TrackingStore):
     """Checks everything that can be wrong before a run opens, then builds the Runner."""
     from mbrl_cli.data.relabel import check_goal_relabel
@@ -47,9 +87,9 @@ def build_runner(launch: Launch, store: TrackingStore):
     from mbrl_cli.pipeline.cache import input_digest
     from mbrl_cli.pipeline.engine import Runner
     from mbrl_cli.pipeline.spec import load_pipeline
-    from mbrl_cli.stages.policies import check_acting
 
     config = launch.config
+    check_model_kind(config)
     if config.env.obs == "pixels" and configure_rendering_backend() is None:
         raise UserError(INSTALL_HINT)
     pipeline = load_pipeline(config.pipeline) if launch.stage is None else None
@@ -66,19 +106,12 @@ def build_runner(launch: Launch, store: TrackingStore):
     paths = {name: store.fetch_artifact(uri) for name, uri in given.items()}
     loaded = {name: load_artifact(name, path, device) for name, path in paths.items()}
     runner = Runner(
-        config,
+        replace(launch, inputs=given),
         spec,
         store,
-        preset=launch.preset,
-        experiment=launch.experiment,
-        run_name=launch.run_name,
         inputs=loaded,
-        input_uris=given,
         input_keys={name: input_digest(path) for name, path in paths.items()},
         device=device,
-        reuse=launch.reuse,
-        parent_run_id=launch.parent_run_id,
-        extra_tags=launch.tags,
     )
     return runner, pipeline
 
@@ -105,29 +138,25 @@ class Record:
 def read_record(store: TrackingStore, run_id: str) -> Record:
     """The run's config (from its `config.yaml`), preset, stage and inputs, from MLflow alone."""
     run = store.get_run(run_id)
-    tags = run.data.tags
-    if tags.get("mbrl.kind") not in ("pipeline", "stage"):
+    if run.kind not in (tag.PIPELINE, tag.STAGE_RUN):
         raise UserError(f"run {run_id} is not an mbrl pipeline or stage run")
-    if tags.get("mlflow.parentRunId") and tags.get("mbrl.kind") == "stage":
-        parent = tags["mlflow.parentRunId"]
-        raise UserError(f"run {run_id} is a stage of pipeline run {parent}: give that id")
+    if run.parent_id and run.kind == tag.STAGE_RUN:
+        raise UserError(f"run {run_id} is a stage of pipeline run {run.parent_id}: give that id")
     text = store.read_text_artifact(run_id, "config.yaml")
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "config.yaml"
         path.write_text(text)
         config = resolve_config(str(path), [])
-    experiment = store.experiment_name(run.info.experiment_id)
-    inputs = {k.removeprefix(INPUT_TAG_PREFIX): v for k, v in tags.items()
-              if k.startswith(INPUT_TAG_PREFIX)}  # fmt: skip
+    experiment = store.experiment_name(run.experiment_id)
     launch = Launch(
         config=config,
-        preset=tags.get("mbrl.preset", "config"),
-        stage=tags.get("mbrl.stage") if tags.get("mbrl.kind") == "stage" else None,
-        inputs=inputs,
+        preset=run.tags.get(tag.PRESET, "config"),
+        stage=run.stage if run.kind == tag.STAGE_RUN else None,
+        inputs=run.inputs,
         experiment=experiment,
-        run_name=run.info.run_name,
+        run_name=run.name,
     )
-    return Record(run_id, run.info.status, experiment, config, launch)
+    return Record(run_id, run.status, experiment, config, launch)
 
 
 def resume(store: TrackingStore, run_id: str):
@@ -145,13 +174,13 @@ def code_warnings(store: TrackingStore, run_id: str) -> list[str]:
     """Where the code that logged a run differs from the code running now."""
     from mbrl_cli.pipeline.provenance import code_digest, git_state
 
-    tags: dict[str, Any] = store.get_run(run_id).data.tags
+    tags = store.get_run(run_id).tags
     warnings = []
-    now = git_state().get("mbrl.git_commit")
-    then = tags.get("mbrl.git_commit")
+    now = git_state().get(tag.GIT_COMMIT)
+    then = tags.get(tag.GIT_COMMIT)
     if then and now and then != now:
         warnings.append(f"the run was logged at git commit {then[:12]}, this is {now[:12]}")
-    if tags.get("mbrl.code_digest") and tags["mbrl.code_digest"] != code_digest():
+    if tags.get(tag.CODE_DIGEST) and tags[tag.CODE_DIGEST] != code_digest():
         warnings.append("mbrl's source differs from the one that logged the run")
     return warnings
 
@@ -166,6 +195,6 @@ def reproduce(store: TrackingStore, run_id: str):
         inputs=record.launch.inputs,
         experiment=record.experiment,
         run_name=f"reproduce-{run_id[:8]}",
-        tags={"mbrl.reproduces": run_id},
+        tags={tag.REPRODUCES: run_id},
     )
     return run(launch, store)

@@ -11,6 +11,7 @@ from pathlib import Path
 from mbrl_cli import __version__
 from mbrl_cli.config import config_hash
 from mbrl_cli.config.schema import RunConfig
+from mbrl_cli.tracking import tags as tag
 
 TRACKED_PACKAGES = ("torch", "gymnasium", "gymnasium-robotics", "mujoco", "mlflow", "numpy")
 _SOURCE_DIR = Path(__file__).resolve().parents[1]
@@ -32,7 +33,7 @@ def git_state() -> dict[str, str]:
     if commit is None:
         return {}
     dirty = _git("status", "--porcelain", "--untracked-files=no")
-    return {"mbrl.git_commit": commit, "mbrl.git_dirty": str(bool(dirty)).lower()}
+    return {tag.GIT_COMMIT: commit, tag.GIT_DIRTY: str(bool(dirty)).lower()}
 
 
 @functools.cache
@@ -47,21 +48,21 @@ def code_digest() -> str:
 
 
 def package_versions() -> dict[str, str]:
-    versions = {"mbrl.version": __version__}
+    versions = {tag.VERSION: __version__}
     for package in TRACKED_PACKAGES:
         try:
-            versions[f"mbrl.version.{package}"] = metadata.version(package)
+            versions[tag.version_tag(package)] = metadata.version(package)
         except metadata.PackageNotFoundError:
-            versions[f"mbrl.version.{package}"] = "absent"
+            versions[tag.version_tag(package)] = "absent"
     return versions
 
 
 def run_tags(config: RunConfig, preset: str) -> dict[str, str]:
     return {
-        "mbrl.preset": preset,
-        "mbrl.config_hash": config_hash(config),
-        "mbrl.pipeline": config.pipeline,
-        "mbrl.code_digest": code_digest(),
+        tag.PRESET: preset,
+        tag.CONFIG_HASH: config_hash(config),
+        tag.PIPELINE_NAME: config.pipeline,
+        tag.CODE_DIGEST: code_digest(),
         **git_state(),
         **package_versions(),
     }

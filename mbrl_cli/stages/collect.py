@@ -6,10 +6,10 @@ import time
 
 from mbrl_cli.console import progress_bar
 from mbrl_cli.data import Episodes
-from mbrl_cli.pipeline.context import StageContext
-from mbrl_cli.stages.policies import POLICY_SECTIONS, build_policy, policy_metrics
+from mbrl_cli.loop.context import StageContext
+from mbrl_cli.policies.factory import POLICY_SECTIONS, build_policy, policy_metrics
+from mbrl_cli.policies.rollout import collect_steps
 from mbrl_cli.stages.registry import register_stage
-from mbrl_cli.stages.rollout import collect_steps
 
 
 @register_stage(

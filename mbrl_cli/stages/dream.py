@@ -18,8 +18,8 @@ from torch import Tensor
 from mbrl_cli.data import Episodes
 from mbrl_cli.data.sequences import SequenceSampler
 from mbrl_cli.errors import UserError
+from mbrl_cli.loop.context import StageContext
 from mbrl_cli.models.interface import WorldModel
-from mbrl_cli.pipeline.context import StageContext
 from mbrl_cli.plots import open_loop_error_plot
 from mbrl_cli.stages.registry import register_stage
 from mbrl_cli.video import save_gif

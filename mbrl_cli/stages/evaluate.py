@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from mbrl_cli.pipeline.context import StageContext
-from mbrl_cli.pipeline.state import Evaluation
-from mbrl_cli.stages.policies import POLICY_SECTIONS, build_policy, policy_metrics
+from mbrl_cli.loop.context import StageContext
+from mbrl_cli.loop.state import Evaluation
+from mbrl_cli.policies.factory import POLICY_SECTIONS, build_policy, policy_metrics
+from mbrl_cli.policies.rollout import run_episode, run_episodes_side_by_side
 from mbrl_cli.stages.registry import register_stage
-from mbrl_cli.stages.rollout import run_episode, run_episodes_side_by_side
 from mbrl_cli.video import save_gif
 
 

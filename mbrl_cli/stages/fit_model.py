@@ -8,9 +8,9 @@ from mbrl_cli.data.relabel import GoalRelabeler
 from mbrl_cli.data.sequences import SequenceSampler
 from mbrl_cli.envs import goal_reward_function
 from mbrl_cli.errors import UserError
+from mbrl_cli.loop.context import StageContext
 from mbrl_cli.models.checkpoint import ModelCheckpoint
 from mbrl_cli.models.state_mlp import StateDynamicsModel
-from mbrl_cli.pipeline.context import StageContext
 from mbrl_cli.stages.registry import register_stage
 
 SMOOTHNESS_SAMPLES = 256

@@ -6,11 +6,11 @@ import numpy as np
 import torch
 
 from mbrl_cli.envs import effector_positions, has_effector_positions
-from mbrl_cli.pipeline.context import StageContext
+from mbrl_cli.loop.context import StageContext
 from mbrl_cli.plots import plan_paths_plot
-from mbrl_cli.stages.policies import build_policy
+from mbrl_cli.policies.factory import build_policy
+from mbrl_cli.policies.rollout import run_episode
 from mbrl_cli.stages.registry import register_stage
-from mbrl_cli.stages.rollout import run_episode
 
 PLOTTED_PLANS = 8
 

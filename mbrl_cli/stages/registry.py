@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from mbrl_cli.config.schema import RunConfig
-    from mbrl_cli.pipeline.context import StageContext
+    from mbrl_cli.loop.context import StageContext
 
 
 @dataclass(frozen=True)

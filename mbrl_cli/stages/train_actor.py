@@ -7,7 +7,7 @@ import torch
 
 from mbrl_cli.actor_critic.checkpoint import ActorCheckpoint
 from mbrl_cli.data.sequences import SequenceSampler, observation_mask
-from mbrl_cli.pipeline.context import StageContext
+from mbrl_cli.loop.context import StageContext
 from mbrl_cli.stages.registry import register_stage
 
 CONTEXT = 16  # real steps the posterior of a recurrent model sees before a start latent

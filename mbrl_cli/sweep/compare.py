@@ -3,26 +3,24 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 from mbrl_cli.errors import UserError
 from mbrl_cli.sweep import summary
 from mbrl_cli.sweep.grid import SEED_KEY
-from mbrl_cli.tracking import TrackingStore
+from mbrl_cli.tracking import RunRecord, TrackingStore
+from mbrl_cli.tracking import tags as tag
 
 IGNORED_KEYS = {SEED_KEY, "description"}
 
 
-def expand(store: TrackingStore, ids: list[str]) -> list[Any]:
+def expand(store: TrackingStore, ids: list[str]) -> list[RunRecord]:
     """Each id's runs: a sweep stands for its trials, a run for itself."""
-    from mbrl_cli.sweep.orchestrate import SWEEP_TAG
-
-    runs: list[Any] = []
+    runs: list[RunRecord] = []
     for run_id in ids:
         run = store.get_run(run_id)
-        if run.data.tags.get("mbrl.kind") == "sweep":
-            trials = store.search(f"tags.`{SWEEP_TAG}` = '{run_id}'", [run.info.experiment_id])
-            runs.extend(t for t in trials if t.info.run_id != run_id)
+        if run.kind == tag.SWEEP:
+            trials = store.sweep_runs(run_id, run.experiment_id)
+            runs.extend(t for t in trials if t.run_id != run_id)
         else:
             runs.append(run)
     if not runs:
@@ -30,12 +28,12 @@ def expand(store: TrackingStore, ids: list[str]) -> list[Any]:
     return runs
 
 
-def differing_keys(runs: list[Any]) -> list[str]:
-    keys = sorted({k for run in runs for k in run.data.params} - IGNORED_KEYS)
-    return [k for k in keys if len({run.data.params.get(k) for run in runs}) > 1]
+def differing_keys(runs: list[RunRecord]) -> list[str]:
+    keys = sorted({k for run in runs for k in run.params} - IGNORED_KEYS)
+    return [k for k in keys if len({run.params.get(k) for run in runs}) > 1]
 
 
-def differences_table(runs: list[Any], keys: list[str]) -> None:
+def differences_table(runs: list[RunRecord], keys: list[str]) -> None:
     from rich.table import Table
 
     from mbrl_cli.console import stderr
@@ -47,8 +45,8 @@ def differences_table(runs: list[Any], keys: list[str]) -> None:
     for column in ("run", "name", SEED_KEY, *keys):
         table.add_column(column)
     for run in runs:
-        params = run.data.params
-        table.add_row(run.info.run_id[:12], run.info.run_name or "", params.get(SEED_KEY, "-"),
+        params = run.params
+        table.add_row(run.run_id[:12], run.name, params.get(SEED_KEY, "-"),
                       *(params.get(k, "-") for k in keys))  # fmt: skip
     stderr.print(table)
 
@@ -59,7 +57,7 @@ def compare_runs(store: TrackingStore, ids: list[str], out: Path) -> list[Path]:
     differences_table(runs, keys)
     results = [
         summary.trial_result(
-            run, {k: run.data.params.get(k, "-") for k in keys}, run.data.params.get(SEED_KEY)
+            run, {k: run.params.get(k, "-") for k in keys}, run.params.get(SEED_KEY)
         )
         for run in runs
     ]

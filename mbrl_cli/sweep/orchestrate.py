@@ -19,10 +19,9 @@ from mbrl_cli.pipeline.spec import LoopBlock, load_pipeline
 from mbrl_cli.sweep import summary
 from mbrl_cli.sweep.executors import Trial, TrialOutcome, make_executor
 from mbrl_cli.sweep.grid import Cell, cells, parse_grid
-from mbrl_cli.tracking import RunLog, TrackingStore
+from mbrl_cli.tracking import RunLog, RunRecord, TrackingStore
+from mbrl_cli.tracking import tags as tag
 from mbrl_cli.tracking.store import FAILED, FINISHED, KILLED
-
-SWEEP_TAG, TRIAL_TAG, CELL_TAG = "mbrl.sweep_id", "mbrl.sweep_trial", "mbrl.sweep_cell"
 
 
 @dataclass(frozen=True)
@@ -103,12 +102,12 @@ class Sweep:
         from mbrl_cli.console import stderr
         from mbrl_cli.pipeline.provenance import run_tags
 
-        tags = {**run_tags(self.base, Path(self.preset).stem), "mbrl.kind": "sweep",
-                "mbrl.sweep_grid": " ".join(self.words)}  # fmt: skip
+        tags = {**run_tags(self.base, Path(self.preset).stem), tag.KIND: tag.SWEEP,
+                tag.SWEEP_GRID: " ".join(self.words)}  # fmt: skip
         self.parent = self.store.start_run(
             self.experiment_id, f"sweep-{Path(self.preset).stem}", tags=tags
         )
-        self.parent.set_tags({SWEEP_TAG: self.parent.run_id})
+        self.parent.set_tags({tag.SWEEP_ID: self.parent.run_id})
         self.parent.log_params(
             {
                 "sweep.grid": " ".join(self.words),
@@ -152,19 +151,18 @@ class Sweep:
             "run", self.preset, *self.fixed, *cell.overrides, "--json",
             "--tracking-uri", self.uri, "--experiment", self._experiment_name(),
             "--run-name", f"trial-{index}", "--parent-run", self.parent.run_id,
-            "--tag", f"{SWEEP_TAG}={self.parent.run_id}", "--tag", f"{TRIAL_TAG}={index}",
-            "--tag", f"{CELL_TAG}={cell.group_label}",
+            "--tag", f"{tag.SWEEP_ID}={self.parent.run_id}", "--tag", f"{tag.SWEEP_TRIAL}={index}",
+            "--tag", f"{tag.SWEEP_CELL}={cell.group_label}",
             "--reuse" if self.reuse else "--force",
         )  # fmt: skip
 
     def _experiment_name(self) -> str:
         return self.store.experiment_name(self.experiment_id)
 
-    def _trial_runs(self) -> dict[int, object]:
+    def _trial_runs(self) -> dict[int, RunRecord]:
         assert self.parent is not None
-        found = self.store.search(f"tags.`{SWEEP_TAG}` = '{self.parent.run_id}'",
-                                  [self.experiment_id])  # fmt: skip
-        return {int(r.data.tags[TRIAL_TAG]): r for r in found if TRIAL_TAG in r.data.tags}
+        found = self.store.sweep_runs(self.parent.run_id, self.experiment_id)
+        return {int(r.tags[tag.SWEEP_TRIAL]): r for r in found if tag.SWEEP_TRIAL in r.tags}
 
     def _on_done(self, outcome: TrialOutcome) -> None:
         from mbrl_cli.console import stderr
@@ -188,9 +186,9 @@ class Sweep:
         assert self.parent is not None
         run = self.store.start_run(
             self.experiment_id, f"trial-{index}", parent=self.parent,
-            tags={SWEEP_TAG: self.parent.run_id, TRIAL_TAG: str(index),
-                  CELL_TAG: cell.group_label, "mbrl.kind": "pipeline",
-                  "mbrl.error": message[:4000]},
+            tags={tag.SWEEP_ID: self.parent.run_id, tag.SWEEP_TRIAL: str(index),
+                  tag.SWEEP_CELL: cell.group_label, tag.KIND: tag.PIPELINE,
+                  tag.ERROR: message[:4000]},
         )  # fmt: skip
         run.log_params({key: value for key, value in cell.values})
         run.log_text(message + "\n", "error.txt")
@@ -202,8 +200,8 @@ class Sweep:
             run = runs.get(index)
             if run is None:
                 self._record(index, cell, KILLED, "the sweep was interrupted before this trial")
-            elif run.info.status == "RUNNING":
-                self.store.set_status(run.info.run_id, KILLED)
+            elif run.status == "RUNNING":
+                self.store.set_status(run.run_id, KILLED)
 
     # -- summary ----------------------------------------------------------------------
     def _finish(self) -> SweepResult:

@@ -15,6 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from mbrl_cli.tracking import RunRecord
+from mbrl_cli.tracking import tags as tag
+
 RETURN = "final/eval_return_mean"
 STEPS = "real_steps_to_target"
 BOOTSTRAP_SAMPLES = 10_000
@@ -96,16 +99,15 @@ def bootstrap(values: list[float], seed: int = 0) -> Interval:
     return Interval(float(data.mean()), float(low), float(high), len(data))
 
 
-def trial_result(run: Any, group: dict[str, str], seed: str | None) -> TrialResult:
-    metrics, tags = run.data.metrics, run.data.tags
+def trial_result(run: RunRecord, group: dict[str, str], seed: str | None) -> TrialResult:
     return TrialResult(
-        run_id=run.info.run_id,
+        run_id=run.run_id,
         group=group,
         seed=seed,
-        status=run.info.status,
-        final_return=metrics.get(RETURN),
-        steps_to_target=metrics.get(STEPS),
-        target_set="mbrl.target_reached" in tags,
+        status=run.status,
+        final_return=run.metrics.get(RETURN),
+        steps_to_target=run.metrics.get(STEPS),
+        target_set=tag.TARGET_REACHED in run.tags,
     )
 
 
@@ -184,13 +186,14 @@ def _numeric(values: list[str]) -> bool:
 def plot(cells: list[CellSummary], path: Path, title: str) -> Path:
     """Return against the first numeric swept key, one line per setting of the others
     (e.g. value on / off); a bar per cell when no key is numeric."""
-    from mbrl_cli.plots import sweep_plot
+    from mbrl_cli.plots import Point, sweep_plot
 
     keys = list(cells[0].group) if cells else []
     x_key = next((k for k in keys if _numeric([c.group.get(k, "") for c in cells])), None)
-    lines: dict[str, list[tuple[Any, Interval]]] = defaultdict(list)
+    lines: dict[str, list[Point]] = defaultdict(list)
     for cell in cells:
         others = {k: v for k, v in cell.group.items() if k != x_key}
         x = float(cell.group[x_key]) if x_key else _cell_text(cell.group)
-        lines[_cell_text(others) if x_key else RETURN].append((x, cell.final_return))
+        ret = cell.final_return
+        lines[_cell_text(others) if x_key else RETURN].append((x, ret.mean, ret.low, ret.high))
     return sweep_plot(dict(lines), x_key, RETURN, path, title)

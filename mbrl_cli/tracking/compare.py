@@ -23,21 +23,18 @@ def run_tree_metrics(store: TrackingStore, run_id: str) -> dict[str, dict[str, l
     """Every metric's full history, for the run and each of its stage runs (by stage)."""
     tree = {PIPELINE: _histories(store, run_id)}
     for child in store.child_runs(run_id):
-        stage = child.data.tags.get("mbrl.stage")
-        if stage:
-            tree[stage] = _histories(store, child.info.run_id)
+        if child.stage:
+            tree[child.stage] = _histories(store, child.run_id)
     return tree
 
 
 def _histories(store: TrackingStore, run_id: str) -> dict[str, list[float]]:
     run = store.get_run(run_id)
-    out = {}
-    for key in sorted(run.data.metrics):
-        if is_timing_metric(key):
-            continue
-        history = store.client.get_metric_history(run_id, key)
-        out[key] = [m.value for m in sorted(history, key=lambda m: (m.step, m.timestamp))]
-    return out
+    return {
+        key: [point.value for point in store.metric_history(run_id, key)]
+        for key in sorted(run.metrics)
+        if not is_timing_metric(key)
+    }
 
 
 @dataclass(frozen=True)

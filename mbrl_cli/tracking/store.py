@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from mbrl_cli.errors import UserError
+from mbrl_cli.tracking import tags as tag
+from mbrl_cli.tracking.records import MetricPoint, RunRecord, run_record
 
 DEFAULT_STORE_DIR = Path("runs")
 MAX_METRICS_PER_BATCH = 1000
@@ -241,12 +243,12 @@ class TrackingStore:
     ) -> RunLog:
         all_tags = {str(k): str(v) for k, v in (tags or {}).items()}
         if parent is not None:
-            all_tags["mlflow.parentRunId"] = parent.run_id
+            all_tags[tag.PARENT] = parent.run_id
         run = self.client.create_run(experiment_id, run_name=name, tags=all_tags)
         return RunLog(self, run.info.run_id, name)
 
     def run_status(self, run_id: str) -> str:
-        return self.client.get_run(run_id).info.status
+        return self.get_run(run_id).status
 
     def experiment_name(self, experiment_id: str) -> str:
         return self.client.get_experiment(experiment_id).name
@@ -258,36 +260,57 @@ class TrackingStore:
     def delete_run(self, run_id: str) -> None:
         self.client.delete_run(run_id)
 
-    def get_run(self, run_id: str) -> Any:
-        """The MLflow run, or a UserError naming the id when the store has none."""
+    def get_run(self, run_id: str) -> RunRecord:
+        """The run, or a UserError naming the id when the store has none."""
         from mlflow.exceptions import MlflowException
 
         try:
-            return self.client.get_run(run_id)
+            return run_record(self.client.get_run(run_id))
         except MlflowException:
             raise UserError(f"run {run_id} not found in {self.uri}") from None
 
     def reopen_run(self, run_id: str, name: str) -> RunLog:
         """A run to go on logging into (a resumed pipeline): RUNNING again."""
         self.client.update_run(run_id, status="RUNNING")
-        if "mbrl.error" in self.client.get_run(run_id).data.tags:  # a crash it recovers from
-            self.client.delete_tag(run_id, "mbrl.error")
+        if tag.ERROR in self.get_run(run_id).tags:  # a crash it recovers from
+            self.client.delete_tag(run_id, tag.ERROR)
         return RunLog(self, run_id, name)
 
+    def metric_history(self, run_id: str, key: str) -> list[MetricPoint]:
+        """Every value logged for `key`, in step order (then time)."""
+        history = self.client.get_metric_history(run_id, key)
+        points = [MetricPoint(int(m.step), float(m.value), int(m.timestamp)) for m in history]
+        return sorted(points, key=lambda p: (p.step, p.timestamp))
+
     def metric_counts(self, run_id: str) -> dict[str, int]:
-        keys = self.client.get_run(run_id).data.metrics.keys()
+        keys = self.get_run(run_id).metrics.keys()
         return {key: len(self.client.get_metric_history(run_id, key)) for key in keys}
 
-    def search(self, filter_string: str, experiment_ids: list[str] | None = None) -> list[Any]:
+    # -- queries: the only place MLflow's filter syntax is written -------------------
+    def _search(
+        self, filter_string: str, experiment_ids: list[str] | None = None
+    ) -> list[RunRecord]:
         """Runs matching an MLflow filter, across every experiment unless ids are given."""
         ids = experiment_ids or [e.experiment_id for e in self.client.search_experiments()]
         if not ids:
             return []
-        return list(self.client.search_runs(ids, filter_string, max_results=50_000))
+        found = self.client.search_runs(ids, filter_string, max_results=50_000)
+        return [run_record(run) for run in found]
 
-    def child_runs(self, parent_id: str) -> list[Any]:
+    def child_runs(self, parent_id: str) -> list[RunRecord]:
         parent = self.get_run(parent_id)
-        return self.search(f"tags.mlflow.parentRunId = '{parent_id}'", [parent.info.experiment_id])
+        return self._search(f"tags.`{tag.PARENT}` = '{parent_id}'", [parent.experiment_id])
+
+    def finished_stage_run(self, stage_key: str) -> RunRecord | None:
+        """A FINISHED stage run whose result the stage cache can reuse for this key."""
+        hits = self._search(
+            f"tags.`{tag.STAGE_KEY}` = '{stage_key}' and attributes.status = 'FINISHED'"
+        )
+        return hits[0] if hits else None
+
+    def sweep_runs(self, sweep_id: str, experiment_id: str) -> list[RunRecord]:
+        """The sweep's own run and every trial run tagged with its id."""
+        return self._search(f"tags.`{tag.SWEEP_ID}` = '{sweep_id}'", [experiment_id])
 
     def read_text_artifact(self, run_id: str, path: str) -> str:
         local = self.fetch_artifact(f"runs:/{run_id}/{path}")

@@ -9,7 +9,7 @@ from typing import Any
 
 from mbrl_cli.config.schema import RunConfig
 from mbrl_cli.envs import EnvSpec, MbrlEnv
-from mbrl_cli.pipeline.state import LoopState
+from mbrl_cli.loop.state import LoopState
 
 
 class StageLog:

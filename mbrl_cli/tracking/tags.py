@@ -1,0 +1,47 @@
+"""Every tag name mbrl writes on a run, in one place: what dashboards, `compare`, resume
+and the stage cache read back. Values are strings, as MLflow stores them."""
+
+from __future__ import annotations
+
+PARENT = "mlflow.parentRunId"  # MLflow's own: the UI nests a run under this one
+
+KIND = "mbrl.kind"  # one of the kinds below
+PIPELINE, STAGE_RUN, SWEEP = "pipeline", "stage", "sweep"
+STAGE = "mbrl.stage"  # the stage a run holds (a stage run, nested or alone)
+ERROR = "mbrl.error"  # why a run failed, one line
+
+# provenance
+PRESET = "mbrl.preset"
+PIPELINE_NAME = "mbrl.pipeline"
+CONFIG_HASH = "mbrl.config_hash"
+CODE_DIGEST = "mbrl.code_digest"
+GIT_COMMIT = "mbrl.git_commit"
+GIT_DIRTY = "mbrl.git_dirty"
+VERSION = "mbrl.version"  # mbrl's own; `VERSION.<package>` for the others
+INPUT_PREFIX = "mbrl.input."  # + artifact name: the URI a run was given
+REPRODUCES = "mbrl.reproduces"
+
+# checkpoints and outcomes
+CHECKPOINT_DIR = "mbrl.checkpoint_dir"
+LAST_CHECKPOINT = "mbrl.last_checkpoint"
+RESUMED_FROM = "mbrl.resumed_from"
+TARGET_REACHED = "mbrl.target_reached"
+
+# the stage cache
+STAGE_KEY = "mbrl.stage_key"
+OUTPUTS = "mbrl.outputs"
+REUSED_FROM = "mbrl.reused_from"
+
+# sweeps
+SWEEP_ID = "mbrl.sweep_id"
+SWEEP_TRIAL = "mbrl.sweep_trial"
+SWEEP_CELL = "mbrl.sweep_cell"
+SWEEP_GRID = "mbrl.sweep_grid"
+
+
+def version_tag(package: str) -> str:
+    return f"{VERSION}.{package}"
+
+
+def input_tag(name: str) -> str:
+    return f"{INPUT_PREFIX}{name}"
