@@ -447,11 +447,14 @@ def config_show(preset: PresetArg, overrides: OverridesArg = None) -> None:
     """Print the resolved config as YAML."""
     from mbrl_cli.config import resolve_config
     from mbrl_cli.config.resolve import config_yaml
+    from mbrl_cli.pipeline.launch import check_model_kind
 
     try:
-        typer.echo(config_yaml(resolve_config(preset, overrides or [])), nl=False)
+        config = resolve_config(preset, overrides or [])
+        check_model_kind(config)
     except UserError as exc:
         _fail(str(exc), 2)
+    typer.echo(config_yaml(config), nl=False)
 
 
 @config_app.command("schema")

@@ -29,6 +29,14 @@ class WorldModel(nn.Module, ABC):
     # Whether training windows run past terminations (padded, with a mask the loss honours):
     # for kinds whose windows are long beside the episodes an agent has early on.
     pads_episode_ends: bool = False
+    # Real steps a latent should have filtered before it is a good start for imagination:
+    # 1 for kinds that encode one observation; more for a recurrent filter, whose latent
+    # carries what earlier observations told it.
+    context_steps: int = 1
+    # How a fit runs: epochs over the data with early stopping on held-out episodes, or
+    # `model.updates` gradient steps on sampled windows.
+    fits_by_epochs: bool = False
+    has_jacobian_norm: bool = False  # whether `jacobian_spectral_norm` measures smoothness
 
     # -- perception -----------------------------------------------------------------
     @abstractmethod
@@ -69,6 +77,11 @@ class WorldModel(nn.Module, ABC):
         """The observation a latent predicts (`has_decoder`): a state or a [0,1] frame."""
         raise TypeError(f"the {self.kind} world model has no decoder")
 
+    def jacobian_spectral_norm(self, obs: Tensor, actions: Tensor) -> float:
+        """Mean spectral norm of d(prediction)/d(obs, action): how jagged the model is
+        (`has_jacobian_norm`)."""
+        raise TypeError(f"the {self.kind} world model does not measure its smoothness")
+
     def target_features(self, obs: Tensor) -> Tensor:
         """What open-loop predictions are compared with, for kinds without a decoder."""
         return self.initial_latent(obs)
@@ -79,7 +92,7 @@ class WorldModel(nn.Module, ABC):
         """Training loss on a batch of real sequences and its named components."""
 
     def prepare_fit(self, episodes: Episodes) -> None:
-        """Hook before a fit sees its training episodes (e.g. fixing input statistics)."""
+        """Hook before a fit sees its training episodes (e.g. fitting input statistics)."""
 
     def after_update(self) -> None:
         """Hook after each optimizer step (e.g. slow-moving target networks)."""

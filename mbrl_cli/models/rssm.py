@@ -25,6 +25,7 @@ class RSSM(WorldModel):
     has_decoder = True
     has_continue = True
     pads_episode_ends = True  # windows of 32-50 steps beside falls of 5
+    context_steps = 16
 
     def __init__(self, cfg: ModelConfig, spec: EnvSpec) -> None:
         super().__init__()

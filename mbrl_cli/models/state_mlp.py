@@ -8,10 +8,13 @@ and it measures its own jaggedness: the mean spectral norm of its Jacobian.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from mbrl_cli.config.schema import ModelConfig
+from mbrl_cli.data import Episodes
+from mbrl_cli.data.sequences import SequenceSampler
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.layers import EnsembleMLP
@@ -21,6 +24,8 @@ class StateDynamicsModel(WorldModel):
     kind = "mlp"
     has_decoder = True
     sequence_length = 1
+    fits_by_epochs = True
+    has_jacobian_norm = True
 
     def __init__(self, cfg: ModelConfig, spec: EnvSpec) -> None:
         super().__init__()
@@ -38,6 +43,11 @@ class StateDynamicsModel(WorldModel):
             self.register_buffer(f"{name}_std", torch.ones(dim))
 
     # -- normalization --------------------------------------------------------------
+    def prepare_fit(self, episodes: Episodes) -> None:
+        """Normalizes by the statistics of every transition of the fit's training episodes."""
+        sampler = SequenceSampler(episodes, 1, self.device, shorten=True)
+        self.fit_normalizer(sampler.batch(np.arange(sampler.num_windows)))
+
     def fit_normalizer(self, batch: dict[str, Tensor]) -> None:
         """Statistics of the data a fit sees; recomputed as the replay grows."""
         states, nexts, rewards = batch["obs"][:, 0], batch["obs"][:, 1], batch["rewards"][:, :1]

@@ -22,7 +22,6 @@ from mbrl_cli.data.relabel import GoalRelabeler
 from mbrl_cli.data.sequences import SequenceSampler, split_episodes
 from mbrl_cli.errors import NonFiniteLossError
 from mbrl_cli.models.interface import WorldModel
-from mbrl_cli.models.state_mlp import StateDynamicsModel
 
 VAL_BATCHES = 8
 MetricsSink = Callable[[dict[str, float], int], None]
@@ -105,7 +104,7 @@ class ModelTrainer:
             val, train_s.length, device, shorten=True, pad_ends=self.model.pads_episode_ends
         )
         started = time.perf_counter()
-        if isinstance(self.model, StateDynamicsModel):
+        if self.model.fits_by_epochs:
             report = self._fit_epochs(train_s, val_s, rng, sink)
         else:
             report = self._fit_updates(train_s, val_s, rng, sink)
@@ -131,8 +130,6 @@ class ModelTrainer:
 
     def _fit_epochs(self, train_s, val_s, rng, sink: MetricsSink) -> FitReport:
         model = self.model
-        assert isinstance(model, StateDynamicsModel)
-        model.fit_normalizer(train_s.batch(np.arange(train_s.num_windows)))
         best_val, best_state, stale, updates = math.inf, None, 0, 0
         epoch_losses: list[float] = []
         parts: dict[str, float] = {}

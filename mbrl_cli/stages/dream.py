@@ -148,7 +148,7 @@ def dream(ctx: StageContext) -> None:
     checkpoint, dataset = ctx.state.artifacts["model"], ctx.state.artifacts["dataset"]
     model: WorldModel = checkpoint.model
     pixels = checkpoint.spec.is_pixels
-    context = cfg.context if model.kind == "rssm" else 1
+    context = cfg.context if model.context_steps > 1 else 1  # a filter's warm-up
     longest = int(dataset.flat()["episode_lengths"].max())
     horizon = min(cfg.horizon, longest - (context - 1))
     if horizon < 1:

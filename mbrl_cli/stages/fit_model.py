@@ -10,7 +10,6 @@ from mbrl_cli.envs import goal_reward_function
 from mbrl_cli.errors import UserError
 from mbrl_cli.loop.context import StageContext
 from mbrl_cli.models.checkpoint import ModelCheckpoint
-from mbrl_cli.models.state_mlp import StateDynamicsModel
 from mbrl_cli.stages.registry import register_stage
 
 SMOOTHNESS_SAMPLES = 256
@@ -60,7 +59,7 @@ def fit_model(ctx: StageContext) -> None:
         "model/fit_seconds": report.seconds,
         **{f"model/{k}": v for k, v in report.parts.items()},
     }
-    if isinstance(checkpoint.model, StateDynamicsModel):
+    if checkpoint.model.has_jacobian_norm:
         sampler = SequenceSampler(dataset, 1, ctx.device)
         index = ctx.state.rng.integers(sampler.num_windows, size=SMOOTHNESS_SAMPLES)
         batch = sampler.batch(np.asarray(index))

@@ -10,8 +10,6 @@ from mbrl_cli.data.sequences import SequenceSampler, observation_mask
 from mbrl_cli.loop.context import StageContext
 from mbrl_cli.stages.registry import register_stage
 
-CONTEXT = 16  # real steps the posterior of a recurrent model sees before a start latent
-
 
 def start_latents(ctx: StageContext, world, sampler: SequenceSampler, count: int) -> torch.Tensor:
     """Latents of real states (the posterior's, for a recurrent model), [count, D]; from
@@ -52,7 +50,7 @@ def train_actor(ctx: StageContext) -> None:
     checkpoint.world = world  # the model keeps learning; the actor follows the current one
     model = world.model
     model.eval()
-    length = CONTEXT if model.kind == "rssm" else 1
+    length = model.context_steps
     sampler = SequenceSampler(
         dataset, length, ctx.device, shorten=True, pad_ends=model.pads_episode_ends
     )
