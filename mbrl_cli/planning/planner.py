@@ -171,96 +171,178 @@ class Planner:
         self, latents: Tensor, *, record: bool = False, iterations: int | None = None
     ) -> list[Plan]:
         """latents [B, D] -> one plan per row; `record` keeps imagined paths (B = 1 only)."""
-        cfg = self.cfg
-        device = latents.device
-        batch = latents.shape[0]
-        rows = torch.arange(batch, device=device)
-        iterations = iterations or cfg.iterations
-        mean = self._initial_mean(batch, device)  # [B, H, A]
-        std = torch.full_like(mean, cfg.max_std)
-        # The prior's sequences stay the same through the iterations: drawn and scored
-        # once, by a rollout that carries the first iteration's samples along.
-        n_prior = 0 if self.prior is None else cfg.policy_samples
-        n_sampled = max(cfg.samples - n_prior - 1, 1)
-        elites = min(cfg.elites, n_sampled + n_prior + 1)
-        evaluations = n_prior * cfg.horizon
-        prior = prior_total = prior_rewards = None
-        best_scores = torch.full((batch,), float("-inf"), device=device)
-        best_rewards = torch.zeros(batch, device=device)
-        best_actions = mean
+        search = self._start(latents)
+        iterations = iterations or self.cfg.iterations
         for iteration in range(iterations):
-            noise = torch.randn(
-                batch, cfg.horizon, n_sampled, self.action_dim, device=device,
-                generator=self.generator,
-            )  # fmt: skip
-            sampled = (mean[:, :, None] + std[:, :, None] * noise).clamp(-1, 1)
-            # The current mean is a candidate too: with a warm start it is last step's
-            # plan, shifted, and usually close to the answer already (iCEM's retention).
-            fresh = torch.cat([sampled, mean[:, :, None].clamp(-1, 1)], dim=2)
-            fresh = fresh.transpose(0, 1)  # [H, B, N, A], as the scorer takes them
-            evaluations += fresh.shape[2] * cfg.horizon
-            if self.prior is not None and iteration == 0:
-                prior, scored = self.scorer.score_policy(
-                    latents, n_prior, cfg.horizon, self.prior, beside=fresh
-                )
-                scores, rewards = scored.total, scored.rewards  # [B, n_prior + N]
-                prior_total, prior_rewards = scores[:, :n_prior], rewards[:, :n_prior]
-            else:
-                scored = self.scorer.score_batch(latents, fresh)
-                scores, rewards = scored.total, scored.rewards  # [B, N]
-                if prior is not None:
-                    scores = torch.cat([prior_total, scores], dim=1)
-                    rewards = torch.cat([prior_rewards, rewards], dim=1)
-            actions = fresh if prior is None else torch.cat([prior, fresh], dim=2)
-            top_scores, top = scores.topk(elites, dim=1)  # [B, E]
-            elite_actions = actions[:, rows[:, None], top].transpose(0, 1)  # [B, H, E, A]
-            if cfg.method == "mppi":
-                shifted = top_scores - top_scores.max(1, keepdim=True).values
-                weights = torch.softmax(cfg.temperature * shifted, 1)[:, None, :, None]
-                new_mean = (weights * elite_actions).sum(2)
-                var = (weights * (elite_actions - new_mean[:, :, None]) ** 2).sum(2)
-            else:
-                new_mean = elite_actions.mean(2)
-                var = elite_actions.var(2, unbiased=False)
-            mean = cfg.momentum * mean + (1 - cfg.momentum) * new_mean
-            std = var.sqrt().clamp(cfg.min_std, cfg.max_std)
-            if cfg.method == "cem":  # CEM acts on the best sequence scored so far
-                improved = top_scores[:, 0] > best_scores
-                best_scores = torch.where(improved, top_scores[:, 0], best_scores)
-                best_rewards = torch.where(improved, rewards[rows, top[:, 0]], best_rewards)
-                best_actions = torch.where(
-                    improved[:, None, None], elite_actions[:, :, 0], best_actions
-                )
-        self._previous_mean = mean
-        keep = record and batch == 1
-        on_mean = cfg.method == "mppi" and cfg.mppi_action == "mean"  # no iteration scored it
-        if on_mean:
-            chosen = mean
-        elif cfg.method == "mppi":  # one elite of the last iteration, drawn with its weight
-            pick = torch.multinomial(weights[:, 0, :, 0], 1, generator=self.generator)[:, 0]
-            chosen = elite_actions[rows, :, pick]
-            best_scores, best_rewards = top_scores[rows, pick], rewards[rows, top[rows, pick]]
-        else:  # CEM: the best sequence it scored
-            chosen = best_actions
-        totals, chosen_rewards = best_scores, best_rewards
-        later = on_mean and not self.score_chosen and not keep
-        if keep or (on_mean and not later):  # a record needs the paths
-            scored = self.scorer.score_batch(latents, chosen.transpose(0, 1)[:, :, None], keep)
-            if on_mean:
-                totals, chosen_rewards = scored.total[:, 0], scored.rewards[:, 0]
-        elif later:  # the caller scores it, batched with other decisions
-            totals = chosen_rewards = torch.full((batch,), float("nan"), device=device)
-        if on_mean or keep:
-            evaluations += cfg.horizon  # spent on this decision, now or later
-        totals_list, rewards_list = totals.tolist(), chosen_rewards.tolist()
+            fresh = self._sample(search)
+            self._score(search, latents, fresh, first=iteration == 0)
+            self._refit(search)
+        self._previous_mean = search.mean
+        choice = self._choose(search)
+        record = record and latents.shape[0] == 1
+        scored = self._score_choice(search, latents, choice, record)
+        totals, rewards = choice.totals.tolist(), choice.rewards.tolist()
         plans = [
-            Plan(
-                chosen[b], totals_list[b], rewards_list[b], evaluations, iterations, unscored=later
-            )
-            for b in range(batch)
-        ]
-        if keep:
+            Plan(choice.actions[b], totals[b], rewards[b], search.evaluations, iterations,
+                 unscored=choice.unscored)
+            for b in range(latents.shape[0])
+        ]  # fmt: skip
+        if record:
+            assert scored is not None and scored.latents is not None
             plans[0].chosen_latents = scored.latents[0, 0]
-            candidates = self.scorer.score_batch(latents, actions[:, :, :64], True)
+            candidates = self.scorer.score_batch(latents, search.candidates[:, :, :64], True)
             plans[0].candidate_latents = candidates.latents[0]
         return plans
+
+    # -- the steps of one decision ----------------------------------------------------
+    def _start(self, latents: Tensor) -> _Search:
+        """The first distribution: the warm-started mean and the widest std."""
+        cfg = self.cfg
+        batch = latents.shape[0]
+        mean = self._initial_mean(batch, latents.device)  # [B, H, A]
+        n_prior = 0 if self.prior is None else cfg.policy_samples
+        n_sampled = max(cfg.samples - n_prior - 1, 1)
+        return _Search(
+            mean=mean,
+            std=torch.full_like(mean, cfg.max_std),
+            n_prior=n_prior,
+            n_sampled=n_sampled,
+            elites=min(cfg.elites, n_sampled + n_prior + 1),
+            evaluations=n_prior * cfg.horizon,
+            best_scores=torch.full((batch,), float("-inf"), device=latents.device),
+            best_rewards=torch.zeros(batch, device=latents.device),
+            best_actions=mean,
+        )
+
+    def _sample(self, search: _Search) -> Tensor:
+        """Gaussian sequences around the mean, and the mean itself: with a warm start it is
+        last step's plan, shifted, and usually close to the answer already (iCEM's
+        retention). Returns [H, B, N, A], as the scorer takes them."""
+        mean, std = search.mean, search.std
+        noise = torch.randn(
+            mean.shape[0], self.cfg.horizon, search.n_sampled, self.action_dim,
+            device=mean.device, generator=self.generator,
+        )  # fmt: skip
+        sampled = (mean[:, :, None] + std[:, :, None] * noise).clamp(-1, 1)
+        fresh = torch.cat([sampled, mean[:, :, None].clamp(-1, 1)], dim=2)
+        return fresh.transpose(0, 1)
+
+    def _score(self, search: _Search, latents: Tensor, fresh: Tensor, *, first: bool) -> None:
+        """Scores this iteration's candidates. The prior's sequences stay the same through
+        the iterations: drawn and scored once, by the first iteration's rollout."""
+        search.evaluations += fresh.shape[2] * self.cfg.horizon
+        if self.prior is not None and first:
+            prior, scored = self.scorer.score_policy(
+                latents, search.n_prior, self.cfg.horizon, self.prior, beside=fresh
+            )
+            search.prior_actions = prior
+            search.prior_totals = scored.total[:, : search.n_prior]
+            search.prior_rewards = scored.rewards[:, : search.n_prior]
+            search.scores, search.rewards = scored.total, scored.rewards  # [B, P + N]
+        else:
+            scored = self.scorer.score_batch(latents, fresh)
+            search.scores, search.rewards = scored.total, scored.rewards  # [B, N]
+            if search.prior_actions is not None:
+                search.scores = torch.cat([search.prior_totals, search.scores], dim=1)
+                search.rewards = torch.cat([search.prior_rewards, search.rewards], dim=1)
+        if search.prior_actions is None:
+            search.candidates = fresh
+        else:
+            search.candidates = torch.cat([search.prior_actions, fresh], dim=2)
+
+    def _refit(self, search: _Search) -> None:
+        """The elites' weighted (MPPI) or plain (CEM) mean and std become the new
+        distribution; CEM also keeps the best sequence scored so far."""
+        cfg = self.cfg
+        rows = torch.arange(search.mean.shape[0], device=search.mean.device)
+        search.top_scores, search.top = search.scores.topk(search.elites, dim=1)  # [B, E]
+        elites = search.candidates[:, rows[:, None], search.top].transpose(0, 1)  # [B, H, E, A]
+        search.elite_actions = elites
+        if cfg.method == "mppi":
+            shifted = search.top_scores - search.top_scores.max(1, keepdim=True).values
+            search.weights = torch.softmax(cfg.temperature * shifted, 1)  # [B, E]
+            weights = search.weights[:, None, :, None]
+            new_mean = (weights * elites).sum(2)
+            var = (weights * (elites - new_mean[:, :, None]) ** 2).sum(2)
+        else:
+            new_mean = elites.mean(2)
+            var = elites.var(2, unbiased=False)
+        search.mean = cfg.momentum * search.mean + (1 - cfg.momentum) * new_mean
+        search.std = var.sqrt().clamp(cfg.min_std, cfg.max_std)
+        if cfg.method == "cem":
+            improved = search.top_scores[:, 0] > search.best_scores
+            search.best_scores = torch.where(improved, search.top_scores[:, 0], search.best_scores)
+            best_rewards = search.rewards[rows, search.top[:, 0]]
+            search.best_rewards = torch.where(improved, best_rewards, search.best_rewards)
+            search.best_actions = torch.where(
+                improved[:, None, None], elites[:, :, 0], search.best_actions
+            )
+
+    def _choose(self, search: _Search) -> _Choice:
+        """MPPI: its refitted mean (which no iteration scored) or one elite of the last
+        iteration drawn with its weight; CEM: the best sequence it scored."""
+        cfg = self.cfg
+        if cfg.method == "cem":
+            return _Choice(search.best_actions, search.best_scores, search.best_rewards)
+        if cfg.mppi_action == "mean":
+            unknown = torch.full_like(search.best_scores, float("nan"))
+            return _Choice(search.mean, unknown, unknown, known=False)
+        rows = torch.arange(search.mean.shape[0], device=search.mean.device)
+        pick = torch.multinomial(search.weights, 1, generator=self.generator)[:, 0]
+        rewards = search.rewards[rows, search.top[rows, pick]]
+        return _Choice(search.elite_actions[rows, :, pick], search.top_scores[rows, pick], rewards)
+
+    def _score_choice(
+        self, search: _Search, latents: Tensor, choice: _Choice, record: bool
+    ) -> Scored | None:
+        """Scores a choice no iteration scored, now or (`score_chosen=False`) by the caller
+        later, batched with other decisions; a record rolls the choice out for its path."""
+        later = not choice.known and not self.score_chosen and not record
+        if not choice.known or record:
+            search.evaluations += self.cfg.horizon  # spent on this decision, now or later
+        if later:
+            choice.unscored = True
+            return None
+        if choice.known and not record:
+            return None
+        scored = self.scorer.score_batch(
+            latents, choice.actions.transpose(0, 1)[:, :, None], record
+        )
+        if not choice.known:
+            choice.totals, choice.rewards = scored.total[:, 0], scored.rewards[:, 0]
+        return scored
+
+
+@dataclass
+class _Search:
+    """One decision's search: the sampling distribution, the last iteration's candidates
+    and scores, their elites, and (CEM) the best sequence scored so far."""
+
+    mean: Tensor  # [B, H, A]
+    std: Tensor  # [B, H, A]
+    n_prior: int
+    n_sampled: int
+    elites: int
+    evaluations: int
+    best_scores: Tensor  # [B]
+    best_rewards: Tensor  # [B]
+    best_actions: Tensor  # [B, H, A]
+    prior_actions: Tensor | None = None  # [H, B, P, A], drawn and scored once
+    prior_totals: Tensor | None = None  # [B, P]
+    prior_rewards: Tensor | None = None  # [B, P]
+    candidates: Tensor | None = None  # [H, B, N, A], the prior's first
+    scores: Tensor | None = None  # [B, N]
+    rewards: Tensor | None = None  # [B, N]
+    top_scores: Tensor | None = None  # [B, E]
+    top: Tensor | None = None  # [B, E], indices into the candidates
+    elite_actions: Tensor | None = None  # [B, H, E, A]
+    weights: Tensor | None = None  # [B, E], MPPI's
+
+
+@dataclass
+class _Choice:
+    actions: Tensor  # [B, H, A]
+    totals: Tensor  # [B]
+    rewards: Tensor  # [B]
+    known: bool = True  # whether an iteration scored it
+    unscored: bool = False  # left NaN for the caller to score
