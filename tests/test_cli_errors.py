@@ -77,3 +77,22 @@ def test_version_and_help(cli) -> None:
     helped = cli("--help", store=False).stdout
     for command in ("run", "collect", "evaluate", "presets", "config"):
         assert command in helped
+
+
+def test_a_model_from_another_code_version_is_refused_with_both_versions(
+    cli, client, tmp_path
+) -> None:
+    import torch
+
+    from mbrl_cli.config.schema import EnvConfig, ModelConfig
+    from mbrl_cli.envs import describe_env
+    from mbrl_cli.models.checkpoint import ModelCheckpoint
+
+    cfg = ModelConfig(kind="tdmpc", hidden=32, layers=2, latent_dim=16)
+    payload = ModelCheckpoint.fresh(cfg, describe_env(EnvConfig()), "cpu").payload()
+    payload.update(format=1, mbrl_version="0.0.9")
+    torch.save(payload, tmp_path / "model.pt")
+    result = cli("plan", "pendulum-tdmpc", "--model", str(tmp_path / "model.pt"))
+    assert result.exit_code == 2
+    assert "written by mbrl 0.0.9 in artifact format 1" in result.output
+    assert "Traceback" not in result.output and not running_runs(client)

@@ -11,9 +11,9 @@ import torch
 from mbrl_cli.config.schema import EnvConfig, ModelConfig
 from mbrl_cli.data.sequences import SequenceSampler
 from mbrl_cli.envs import describe_env, make_env
+from mbrl_cli.errors import UserError
 from mbrl_cli.models.checkpoint import ModelCheckpoint
 from mbrl_cli.models.layers import ShiftedConvEncoder, SimNorm
-from mbrl_cli.models.tdmpc import TDMPCModel
 from mbrl_cli.policies import RandomPolicy
 from mbrl_cli.policies.rollout import collect_steps
 from mbrl_cli.stages.dream import open_loop_errors
@@ -283,8 +283,7 @@ def test_spatial_pixel_encoder_shifts_training_frames_only() -> None:
 
 def test_simnorm_is_a_softmax_over_each_strided_group() -> None:
     """Entry i is in group i mod (D/8); a consecutive input (a conv map's neighbouring
-    cells) is regrouped first, so its groups are the consecutive runs of 8; the legacy
-    layout is the consecutive one in place."""
+    cells) is regrouped first, so its groups are the consecutive runs of 8."""
     torch.manual_seed(0)
     x = 4 * torch.randn(5, 3, 64)
     strided = SimNorm(8)(x).view(5, 3, 8, 8)
@@ -292,32 +291,30 @@ def test_simnorm_is_a_softmax_over_each_strided_group() -> None:
     runs = torch.softmax(x.view(5, 3, 8, 8), dim=-1)  # [.., group, member]
     regrouped = SimNorm(8, consecutive_input=True)(x).view(5, 3, 8, 8)  # [.., member, group]
     torch.testing.assert_close(regrouped, runs.transpose(-1, -2))
-    legacy = SimNorm(8, consecutive_input=True)
-    legacy.legacy = True
-    torch.testing.assert_close(legacy(x), runs.reshape(x.shape))
 
 
-def test_tdmpc_checkpoint_from_before_strided_simnorm_loads_as_trained() -> None:
-    """A state dict without `simnorm_strided` was trained with consecutive groups."""
+def test_a_model_checkpoint_of_another_format_is_refused_naming_the_versions(tmp_path) -> None:
     cfg = ModelConfig(kind="tdmpc", hidden=32, layers=2, latent_dim=16)
-    model = TDMPCModel(cfg, linear_spec())
-    old = {k: v for k, v in model.state_dict().items() if k != "simnorm_strided"}
-    loaded = TDMPCModel(cfg, linear_spec())
-    loaded.load_state_dict(old)
-    simnorms = [m for m in loaded.modules() if isinstance(m, SimNorm)]
-    assert len(simnorms) == 2 and all(m.legacy for m in simnorms)
-    loaded.load_state_dict(model.state_dict())
-    assert not any(m.legacy for m in simnorms)
-
-
-def test_tdmpc_checkpoint_from_before_q_norm_loads_without_it() -> None:
-    cfg = ModelConfig(kind="tdmpc", hidden=32, layers=2, latent_dim=16, tdmpc={"q_norm": False})
     checkpoint = ModelCheckpoint.fresh(cfg, linear_spec(), CPU)
     payload = checkpoint.payload()
-    del payload["model_config"]["tdmpc"]["q_norm"]  # as saved before the setting existed
-    loaded = ModelCheckpoint.from_payload(payload, CPU)
-    assert not loaded.cfg.tdmpc.q_norm and len(loaded.model.q.norm_weight) == 0
-    assert ModelCheckpoint.fresh(ModelConfig(kind="tdmpc"), linear_spec(), CPU).cfg.tdmpc.q_norm
+    old = {k: v for k, v in payload.items() if k not in ("format", "mbrl_version")}
+    torch.save(old, tmp_path / "old.pt")
+    with pytest.raises(UserError, match=r"written by an older mbrl in artifact format 1; "
+                       r"this mbrl 0\.1\.0 reads format 2"):  # fmt: skip
+        ModelCheckpoint.load(tmp_path / "old.pt")
+    torch.save({**payload, "format": 7, "mbrl_version": "0.9.0"}, tmp_path / "new.pt")
+    with pytest.raises(UserError, match=r"written by mbrl 0\.9\.0 in artifact format 7"):
+        ModelCheckpoint.load(tmp_path / "new.pt")
+
+
+def test_a_checkpoint_that_does_not_fit_its_config_says_what_does_not(tmp_path) -> None:
+    cfg = ModelConfig(kind="tdmpc", hidden=32, layers=2, latent_dim=16)
+    payload = ModelCheckpoint.fresh(cfg, linear_spec(), CPU).payload()
+    payload["model_config"] = {**payload["model_config"], "hidden": 64}
+    torch.save(payload, tmp_path / "model.pt")
+    with pytest.raises(UserError, match=r"does not match its config \(RuntimeError: .*size "
+                       r"mismatch for"):  # fmt: skip
+        ModelCheckpoint.load(tmp_path / "model.pt")
 
 
 @pytest.mark.parametrize("kind", ["mlp", "tdmpc", "rssm"])

@@ -9,8 +9,8 @@ import torch
 
 from mbrl_cli.actor_critic.dreamer import ActorCritic
 from mbrl_cli.config.schema import ActorConfig
-from mbrl_cli.data.digests import locate_verified, write_meta
-from mbrl_cli.errors import UserError
+from mbrl_cli.data.digests import check_format, format_stamp, locate_verified, write_meta
+from mbrl_cli.errors import UserError, cause
 from mbrl_cli.models.checkpoint import ModelCheckpoint
 
 FILE_NAME = "actor.pt"
@@ -34,6 +34,7 @@ class ActorCheckpoint:
         directory.mkdir(parents=True, exist_ok=True)
         path = directory / FILE_NAME
         payload = {
+            **format_stamp(),
             "actor_config": self.agent.cfg.model_dump(mode="json"),
             "agent": self.agent.state_dict(),
             "world_model": self.world.payload(),
@@ -47,14 +48,16 @@ class ActorCheckpoint:
         file = locate_verified(path, FILE_NAME, "actor checkpoint")
         try:
             payload = torch.load(file, map_location=device, weights_only=True)
+        except Exception as exc:
+            raise UserError(f"actor checkpoint {file} cannot be read ({cause(exc)})") from None
+        check_format(payload, f"actor checkpoint {file}")
+        world = ModelCheckpoint.from_payload(payload["world_model"], device, f"in actor {file}")
+        try:
             cfg = ActorConfig.model_validate(payload["actor_config"])
-            world = ModelCheckpoint.from_payload(payload["world_model"], device)
-        except UserError:
-            raise
+            checkpoint = cls.fresh(cfg, world, torch.device(device))
+            checkpoint.agent.load_state_dict(payload["agent"])
         except Exception as exc:
             raise UserError(
-                f"actor checkpoint {file} cannot be read ({type(exc).__name__})"
+                f"actor checkpoint {file} does not match its config ({cause(exc)})"
             ) from None
-        checkpoint = cls.fresh(cfg, world, torch.device(device))
-        checkpoint.agent.load_state_dict(payload["agent"])
         return checkpoint

@@ -1,15 +1,38 @@
-"""Content digests beside saved artifacts: nothing is loaded silently when its bytes changed."""
+"""What a saved artifact says about itself: content digests beside it, so nothing is loaded
+silently when its bytes changed, and the format version of the code that wrote it."""
 
 from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from mbrl_cli import __version__
 from mbrl_cli.errors import UserError
 
 META_NAME = "meta.json"
+# The layout of saved models, actors and pipeline checkpoints. Raised whenever a change
+# makes them stop loading into the classes of the code before: a file of another format
+# is refused, naming both, instead of being patched up on load.
+ARTIFACT_FORMAT = 2
+
+
+def format_stamp() -> dict[str, Any]:
+    return {"format": ARTIFACT_FORMAT, "mbrl_version": __version__}
+
+
+def check_format(payload: Mapping[str, Any], what: str) -> None:
+    """A UserError unless `payload` was written in this code's artifact format."""
+    found = payload.get("format")
+    if found == ARTIFACT_FORMAT:
+        return
+    writer = f"mbrl {payload['mbrl_version']}" if "mbrl_version" in payload else "an older mbrl"
+    raise UserError(
+        f"{what} was written by {writer} in artifact format {found or 1}; this mbrl "
+        f"{__version__} reads format {ARTIFACT_FORMAT} only: make it again with this version"
+    )
 
 
 def file_digest(path: Path) -> str:

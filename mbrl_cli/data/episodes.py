@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from mbrl_cli.data.digests import locate_verified, write_meta
-from mbrl_cli.errors import UserError
+from mbrl_cli.errors import UserError, cause
 
 FILE_NAME = "episodes.npz"
 PER_OBS = ("observations", "states", "goals", "achieved", "latents")
@@ -95,7 +95,7 @@ class Episodes:
             with np.load(npz) as data:
                 arrays = {k: data[k] for k in data.files}
         except Exception as exc:
-            raise UserError(f"dataset {npz} cannot be read ({type(exc).__name__})") from None
+            raise UserError(f"dataset {npz} cannot be read ({cause(exc)})") from None
         if "episode_lengths" not in arrays or "actions" not in arrays:
             raise UserError(f"dataset {npz} is not an mbrl episodes file")
         return cls.from_flat(arrays)

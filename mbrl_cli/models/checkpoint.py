@@ -10,9 +10,9 @@ from typing import Any
 import torch
 
 from mbrl_cli.config.schema import ModelConfig
-from mbrl_cli.data.digests import locate_verified, write_meta
+from mbrl_cli.data.digests import check_format, format_stamp, locate_verified, write_meta
 from mbrl_cli.envs import EnvSpec
-from mbrl_cli.errors import UserError
+from mbrl_cli.errors import UserError, cause
 from mbrl_cli.models import build_model
 from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.training import ModelTrainer
@@ -37,6 +37,7 @@ class ModelCheckpoint:
 
     def payload(self) -> dict[str, Any]:
         return {
+            **format_stamp(),
             "kind": self.cfg.kind,
             "model_config": self.cfg.model_dump(mode="json"),
             "env_spec": dataclasses.asdict(self.spec),
@@ -58,17 +59,16 @@ class ModelCheckpoint:
         try:
             payload = torch.load(file, map_location=device, weights_only=True)
         except Exception as exc:
-            raise UserError(
-                f"model checkpoint {file} cannot be read ({type(exc).__name__})"
-            ) from None
-        return cls.from_payload(payload, device, str(file))
+            raise UserError(f"model checkpoint {file} cannot be read ({cause(exc)})") from None
+        return cls.from_payload(payload, device, f"checkpoint {file}")
 
     @classmethod
     def from_payload(
         cls, payload: dict[str, Any], device: torch.device | str, where: str = "checkpoint"
     ) -> ModelCheckpoint:
+        check_format(payload, f"model {where}")
         try:
-            cfg = ModelConfig.model_validate(_as_trained(payload["model_config"]))
+            cfg = ModelConfig.model_validate(payload["model_config"])
             spec_fields = dict(payload["env_spec"])
             spec_fields["obs_shape"] = tuple(spec_fields["obs_shape"])
             spec = EnvSpec(**spec_fields)
@@ -76,17 +76,6 @@ class ModelCheckpoint:
             checkpoint.model.load_state_dict(payload["state_dict"])
             checkpoint.trainer.optimizer.load_state_dict(payload["optimizer"])
         except Exception as exc:
-            raise UserError(
-                f"model {where} does not match its config ({type(exc).__name__})"
-            ) from None
+            raise UserError(f"model {where} does not match its config ({cause(exc)})") from None
         checkpoint.trainer.total_updates = int(payload["updates"])
         return checkpoint
-
-
-def _as_trained(model_config: dict[str, Any]) -> dict[str, Any]:
-    """Settings whose default changed since a checkpoint was saved, set as it was trained:
-    `tdmpc.q_norm` (LayerNorm in Q) did not exist before it defaulted to on."""
-    tdmpc = model_config.get("tdmpc") or {}
-    if model_config.get("kind") == "tdmpc" and "q_norm" not in tdmpc:
-        return {**model_config, "tdmpc": {**tdmpc, "q_norm": False}}
-    return model_config

@@ -33,22 +33,16 @@ class SimNorm(nn.Module):
     SimNorm as slow as the matmul before it. Fed by a linear layer, which order the groups
     take is a permutation of the layer's rows: the same model. An input whose consecutive
     entries belong together (a conv map's neighbouring cells) says `consecutive_input`, and
-    is regrouped first; the output is in the strided order either way. `legacy` is the old
-    consecutive layout throughout, for checkpoints trained with it.
+    is regrouped first; the output is in the strided order either way.
     """
 
     def __init__(self, group: int = 8, consecutive_input: bool = False) -> None:
         super().__init__()
         self.group = group
         self.consecutive_input = consecutive_input
-        self.legacy = False
 
     def forward(self, x: Tensor) -> Tensor:
         lead, dim = x.shape[:-1], x.shape[-1]
-        if self.legacy:
-            groups = x.reshape(*lead, dim // self.group, self.group)
-            groups = (groups - groups.amax(-1, keepdim=True)).exp()
-            return (groups / groups.sum(-1, keepdim=True)).reshape(x.shape)
         if self.consecutive_input:
             x = x.reshape(*lead, dim // self.group, self.group).transpose(-1, -2)
         groups = x.reshape(*lead, self.group, dim // self.group)

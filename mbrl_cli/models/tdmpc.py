@@ -84,24 +84,11 @@ class TDMPCModel(WorldModel):
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
         self.register_buffer("obs_std", torch.ones(obs_dim))
         self.register_buffer("obs_stats_fixed", torch.tensor(False))
-        # False in checkpoints from before SimNorm's strided groups: they load as trained.
-        self.register_buffer("simnorm_strided", torch.tensor(True))
         self.has_continue = tc.episodic
         self.end_fraction = tc.end_fraction if tc.episodic else 0.0
         self.termination_head = (
             mlp([latent, *hidden, 1], nn.SiLU, norm=True) if tc.episodic else None
         )
-
-    def _load_from_state_dict(self, state_dict: dict, prefix: str, *args: object) -> None:
-        # Checkpoints from before these buffers existed load with "nothing seen yet".
-        for name in ("reward_low", "reward_high", "obs_mean", "obs_std", "obs_stats_fixed"):
-            state_dict.setdefault(prefix + name, getattr(self, name).clone())
-        state_dict.setdefault(prefix + "simnorm_strided", torch.tensor(False))
-        super()._load_from_state_dict(state_dict, prefix, *args)
-        legacy = not bool(self.simnorm_strided)
-        for module in self.modules():
-            if isinstance(module, SimNorm):
-                module.legacy = legacy
 
     # -- pieces ---------------------------------------------------------------------
     def _q_raw(

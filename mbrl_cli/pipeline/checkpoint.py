@@ -22,15 +22,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from mbrl_cli.data.digests import file_digest
-from mbrl_cli.errors import UserError
+from mbrl_cli.data.digests import check_format, file_digest, format_stamp
+from mbrl_cli.errors import UserError, cause
 from mbrl_cli.loop.state import Evaluation, LoopState
 from mbrl_cli.pipeline.artifacts import load_artifact
 
 LATEST = "LATEST"
 MANIFEST = "manifest.json"
 STATE = "state.json"
-FORMAT = 1
 
 
 @dataclass
@@ -112,7 +111,7 @@ def write_checkpoint(
     for artifact, value in state.artifacts.items():
         value.save(staging / "artifacts" / artifact)
     payload = {
-        "format": FORMAT,
+        **format_stamp(),
         "position": asdict(position),
         "seed": state.seed,
         "env_steps": state.env_steps,
@@ -161,13 +160,12 @@ def load_checkpoint(folder: Path, device: Any) -> Restored:
         manifest = json.loads(manifest_file.read_text())
         payload = json.loads((folder / STATE).read_text())
     except (OSError, ValueError) as exc:
-        raise UserError(f"checkpoint {folder} cannot be read ({type(exc).__name__})") from None
+        raise UserError(f"checkpoint {folder} cannot be read ({cause(exc)})") from None
     for rel, digest in manifest.items():
         path = folder / rel
         if not path.is_file() or file_digest(path) != digest:
             raise UserError(f"checkpoint {folder}: {rel} does not match its recorded digest")
-    if payload.get("format") != FORMAT:
-        raise UserError(f"checkpoint {folder}: unknown format {payload.get('format')}")
+    check_format(payload, f"checkpoint {folder}")
     state = LoopState.fresh(int(payload["seed"]))
     state.rng.bit_generator.state = payload["loop_rng"]
     state.env_steps = int(payload["env_steps"])
