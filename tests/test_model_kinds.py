@@ -38,7 +38,7 @@ class LinearWorldModel(WorldModel):
         nxt, reward = self.imagine_step(obs[:, 0], actions[:, 0])
         dynamics = ((nxt - obs[:, 1]) ** 2).mean()
         reward_loss = ((reward - batch["rewards"][:, 0].float()) ** 2).mean()
-        return dynamics + reward_loss, {"dynamics_loss": float(dynamics)}
+        return dynamics + reward_loss, {"dynamics_loss": float(dynamics.detach())}
 
 
 @pytest.fixture()

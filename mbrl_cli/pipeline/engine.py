@@ -19,10 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from mbrl_cli.console import summary_table
+from mbrl_cli.console import stderr, summary_table
 from mbrl_cli.envs import EnvSpec, MbrlEnv, make_env
 from mbrl_cli.errors import UserError
 from mbrl_cli.loop import LoopState, StageContext, StageLog
+from mbrl_cli.pipeline.budget import TimeBudget, share_line
 from mbrl_cli.pipeline.cache import StageCache
 from mbrl_cli.pipeline.checkpoint import (
     Position,
@@ -109,18 +110,24 @@ class Runner:
         self._failing: RunLog | None = None
         self._checkpoints: Path | None = None  # the checkpoint folder of a pipeline run
         self._last_checkpoint_steps = 0
+        self.budget = TimeBudget(store)  # restarted when a run opens
 
     # -- public ---------------------------------------------------------------------
     def run_pipeline(self, pipeline: Pipeline) -> RunResult:
-        root = self.runs.open_pipeline(self.launch.run_name or pipeline.name)
+        self.budget = TimeBudget(self.store)
+        with self.budget.spend("tracking"):  # provenance (git, code digest) and MLflow
+            root = self.runs.open_pipeline(self.launch.run_name or pipeline.name)
         self._checkpoints = self.store.checkpoint_dir(root.run_id)
         root.set_tags({tag.CHECKPOINT_DIR: str(self._checkpoints)})
         return self._guarded(lambda: self._pipeline_body(pipeline, Position()))
 
     def resume_pipeline(self, pipeline: Pipeline, run_id: str) -> RunResult:
         """Goes on with a killed or crashed pipeline run from its last checkpoint, logging
-        into the same runs: metric values already stored are not sent again."""
-        root = self.runs.reopen(run_id)
+        into the same runs: metric values already stored are not sent again. Its time
+        budget covers this process's share of the run."""
+        self.budget = TimeBudget(self.store)
+        with self.budget.spend("tracking"):
+            root = self.runs.reopen(run_id)
         self._checkpoints = self.store.checkpoint_dir(run_id)
         folder = latest_checkpoint(self._checkpoints)
         counts: dict[str, dict[str, int]] = {}
@@ -142,7 +149,9 @@ class Runner:
         if missing:
             options = " and ".join(f"--{name}" for name in missing)
             raise UserError(f"{stage} needs {options} (an artifact URI or a local path)")
-        self.runs.open_stage_alone(stage)
+        self.budget = TimeBudget(self.store)
+        with self.budget.spend("tracking"):
+            self.runs.open_stage_alone(stage)
         return self._guarded(lambda: self._run_step(StageStep(stage), cacheable=True))
 
     def _env(self, role: str) -> MbrlEnv:
@@ -191,6 +200,11 @@ class Runner:
         """Flushes every run first, so the checkpoint's metric counts are what the store holds."""
         if self._checkpoints is None:
             return
+        with self.budget.spend("checkpoint"):
+            self._write_checkpoint(position)
+
+    def _write_checkpoint(self, position: Position) -> None:
+        assert self._checkpoints is not None
         runs = self.runs.all()
         for run in runs:
             run.flush()
@@ -207,8 +221,15 @@ class Runner:
         )
 
     def _run_step(self, step: StageStep, *, cacheable: bool = False, in_loop: bool = False) -> None:
+        with self.budget.spend("tracking"):  # opened on a stage's first step
+            run = self.runs.stage(step.stage)
+        with self.budget.spend(STAGES[step.stage].time_part):
+            self._run_or_reuse(step, run, cacheable=cacheable, in_loop=in_loop)
+
+    def _run_or_reuse(
+        self, step: StageStep, run: RunLog, *, cacheable: bool, in_loop: bool
+    ) -> None:
         key = self.cache.key(step.stage, dict(step.args), self.state) if cacheable else None
-        run = self.runs.stage(step.stage)
         if key is not None and self.cache.serve(key, self.state, run):
             return
         since = (self.state.env_steps, len(self.state.evaluations))
@@ -288,11 +309,14 @@ class Runner:
         root = self.runs.all()[0]
         try:
             body()
-            artifacts = self._log_artifacts()
+            with self.budget.spend("checkpoint"):  # the final artifacts
+                artifacts = self._log_artifacts()
         except KeyboardInterrupt:
+            root.log_metrics(self.budget.metrics(self.state.env_steps), self.state.env_steps)
             self.runs.finish(KILLED)
             raise
         except BaseException as exc:
+            root.log_metrics(self.budget.metrics(self.state.env_steps), self.state.env_steps)
             failing = self._failing or root
             failing.set_tags({tag.ERROR: f"{type(exc).__name__}: {exc}"[:4000]})
             failing.log_text(traceback.format_exc(), "error.txt")
@@ -304,10 +328,13 @@ class Runner:
             for env in self._envs.values():
                 env.close()
             self._envs.clear()
+        time_budget = self.budget.metrics(self.state.env_steps)
+        root.log_metrics(time_budget, self.state.env_steps)
         self.runs.finish(FINISHED)
         if self._checkpoints is not None:  # its artifacts are logged: nothing left to resume
             shutil.rmtree(self._checkpoints, ignore_errors=True)
         self._print_summary()
+        stderr.print(share_line(time_budget), highlight=False)
         return RunResult(
             run_id=root.run_id,
             status=FINISHED,

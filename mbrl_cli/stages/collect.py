@@ -17,6 +17,7 @@ from mbrl_cli.stages.registry import register_stage
     inputs=("dataset", "model", "actor"),
     summary_metrics=("collect/return_mean", "plan/ms_per_action"),
     reads=lambda c: ("collect", *POLICY_SECTIONS[c.collect.policy]),
+    time_part="collect",
 )
 def collect(ctx: StageContext) -> None:
     """Gather real transitions with a behaviour policy (random seed data with seed_phase)."""

@@ -141,6 +141,7 @@ def dream_throughput(
     required_inputs=("model", "dataset"),
     summary_metrics=("dream/transitions_per_s", "dream/imagined_per_real"),
     reads=("dream", "model"),
+    time_part="dream",
 )
 def dream(ctx: StageContext) -> None:
     """Open-loop error vs horizon, imagined trajectories and dream throughput."""

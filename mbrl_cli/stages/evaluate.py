@@ -33,6 +33,7 @@ def _due(ctx: StageContext) -> bool:
         "plan/ms_per_step",
     ),
     reads=lambda c: ("evaluate", *POLICY_SECTIONS[c.evaluate.policy]),
+    time_part="evaluate",
 )
 def evaluate(ctx: StageContext) -> None:
     """Measure real returns (and success on goal tasks) at fixed evaluation seeds."""

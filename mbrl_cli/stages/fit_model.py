@@ -36,6 +36,7 @@ def model_for(ctx: StageContext) -> ModelCheckpoint:
     required_inputs=("dataset",),
     summary_metrics=("model/train_loss", "model/val_loss", "model/jacobian_spectral_norm"),
     reads=("model",),
+    time_part="fit",
 )
 def fit_model(ctx: StageContext) -> None:
     """Fit the world model to real episodes (continuing from --model when given)."""

@@ -61,6 +61,7 @@ def _paths_figure(ctx: StageContext, policy, episode: dict[str, np.ndarray]) -> 
     required_inputs=("model",),
     summary_metrics=("plan/return_mean", "plan/ms_per_action", "plan/imagined_return"),
     reads=("plan",),
+    time_part="collect",
 )
 def plan(ctx: StageContext) -> None:
     """Act in the real env with MPC in latent space; compare imagined and real returns."""

@@ -24,6 +24,8 @@ class StageDef:
     reads: Callable[[RunConfig], tuple[str, ...]] = lambda config: ()
     """Config sections its result depends on (with `seed`, `device`, `env`), for the cache
     key; a function, since e.g. collect reads `plan` only when it plans."""
+    time_part: str = "collect"
+    """Which part of a run's time budget (`time/<part>_s`) its wall time counts towards."""
 
 
 STAGES: dict[str, StageDef] = {}
@@ -36,13 +38,13 @@ def register_stage(
     required_inputs: tuple[str, ...] = (),
     summary_metrics: tuple[str, ...] = (),
     reads: tuple[str, ...] | Callable[[RunConfig], tuple[str, ...]] = (),
+    time_part: str,
 ) -> Callable[[Callable[[StageContext], None]], Callable[[StageContext], None]]:
     def decorate(run: Callable[[StageContext], None]) -> Callable[[StageContext], None]:
         doc = (run.__doc__ or "").strip().splitlines()
         sections = reads if callable(reads) else lambda config, fixed=tuple(reads): fixed
-        STAGES[name] = StageDef(
-            name, run, doc[0] if doc else name, inputs, required_inputs, summary_metrics, sections
-        )
+        STAGES[name] = StageDef(name, run, doc[0] if doc else name, inputs, required_inputs,
+                                summary_metrics, sections, time_part)  # fmt: skip
         return run
 
     return decorate

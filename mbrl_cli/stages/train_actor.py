@@ -39,6 +39,7 @@ def start_latents(ctx: StageContext, world, sampler: SequenceSampler, count: int
     required_inputs=("model", "dataset"),
     summary_metrics=("actor/imagined_return", "actor/critic_loss"),
     reads=("actor", "model"),
+    time_part="actor",
 )
 def train_actor(ctx: StageContext) -> None:
     """Train the actor and critic inside the world model, from real start latents."""

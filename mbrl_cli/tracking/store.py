@@ -53,6 +53,7 @@ class _RetryingClient:
 
     def __init__(self, client: Any) -> None:
         self._client = client
+        self.seconds = 0.0  # wall time spent in MLflow calls, for a run's time budget
 
     def __getattr__(self, name: str) -> Any:
         attr = getattr(self._client, name)
@@ -60,18 +61,26 @@ class _RetryingClient:
             return attr
 
         def call(*args: Any, **kwargs: Any) -> Any:
-            delay = LOCK_BACKOFF_S[0]
-            for attempt in range(LOCK_RETRIES):
-                try:
-                    return attr(*args, **kwargs)
-                except Exception as exc:
-                    if not _is_lock_error(exc) or attempt == LOCK_RETRIES - 1:
-                        raise
-                    time.sleep(delay)
-                    delay = min(delay * 2, LOCK_BACKOFF_S[1])
-            raise AssertionError("unreachable")
+            started = time.perf_counter()
+            try:
+                return self._with_retries(attr, args, kwargs)
+            finally:
+                self.seconds += time.perf_counter() - started
 
         return call
+
+    @staticmethod
+    def _with_retries(attr: Any, args: tuple, kwargs: dict) -> Any:
+        delay = LOCK_BACKOFF_S[0]
+        for attempt in range(LOCK_RETRIES):
+            try:
+                return attr(*args, **kwargs)
+            except Exception as exc:
+                if not _is_lock_error(exc) or attempt == LOCK_RETRIES - 1:
+                    raise
+                time.sleep(delay)
+                delay = min(delay * 2, LOCK_BACKOFF_S[1])
+        raise AssertionError("unreachable")
 
 
 @contextmanager
@@ -210,6 +219,11 @@ class TrackingStore:
         if _is_local_store(self.uri):
             return Path(self.uri.removeprefix("sqlite:///")).parent.resolve()
         return DEFAULT_STORE_DIR.resolve()
+
+    @property
+    def tracking_seconds(self) -> float:
+        """Wall seconds this store has spent talking to MLflow so far."""
+        return self.client.seconds
 
     def checkpoint_dir(self, run_id: str) -> Path:
         return self.local_root / "checkpoints" / run_id
