@@ -135,6 +135,30 @@ def check_determinism() -> Check:
     return Check("determinism", False, "two seeded runs gave different losses", fix)
 
 
+def check_cores() -> Check:
+    """Whether other mbrl runs share this machine's cores (then each gets fewer threads,
+    and timings are not this machine's)."""
+    from mbrl_cli.threads import other_mbrl_runs, plan_threads
+
+    plan = plan_threads()
+    others = other_mbrl_runs()
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    detail = (
+        f"{plan.cores} cores, a run started now gets {plan.threads} of them ({plan.source}); "
+        f"load {load:.1f}"
+    )
+    if not others:
+        return Check("cores", True, detail)
+    pids = ", ".join(str(p) for p in others[:5])
+    runs = "1 other mbrl run" if len(others) == 1 else f"{len(others)} other mbrl runs"
+    return Check(
+        "cores",
+        False,
+        f"oversubscribed: {runs} (pid {pids}) share the cores; {detail}",
+        "let them finish before timing anything; runs started now share the cores",
+    )
+
+
 def run_checks(tracking_uri: str | None) -> list[Check]:
     checks: list[Callable[[], Check]] = [
         check_torch,
@@ -142,6 +166,7 @@ def run_checks(tracking_uri: str | None) -> list[Check]:
         check_robotics,
         lambda: check_store(tracking_uri),
         check_determinism,
+        check_cores,
     ]
     results = []
     for check in checks:

@@ -12,6 +12,8 @@ import urllib.request
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# A fixed thread count: runs in one test session compute alike, whatever else is running.
+os.environ.setdefault("OMP_NUM_THREADS", str(len(os.sched_getaffinity(0))))
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 import pytest  # noqa: E402

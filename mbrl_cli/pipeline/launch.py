@@ -32,6 +32,7 @@ class Launch:
     reuse: bool = False
     parent_run_id: str | None = None
     tags: dict[str, str] | None = None
+    threads: int | None = None  # torch's intra-op threads; None: sized from the cores
 
 
 def _given_inputs(config: RunConfig, cli_inputs: dict[str, str] | None) -> dict[str, str]:
@@ -87,6 +88,7 @@ def build_runner(launch: Launch, store: TrackingStore):
     from mbrl_cli.pipeline.cache import input_digest
     from mbrl_cli.pipeline.engine import Runner
     from mbrl_cli.pipeline.spec import load_pipeline
+    from mbrl_cli.threads import configure_threads
 
     config = launch.config
     check_model_kind(config)
@@ -103,6 +105,7 @@ def build_runner(launch: Launch, store: TrackingStore):
         repeat=config.env.action_repeat,
     )
     device = resolve_device(config.device)
+    configure_threads(launch.threads)
     paths = {name: store.fetch_artifact(uri) for name, uri in given.items()}
     loaded = {name: load_artifact(name, path, device) for name, path in paths.items()}
     runner = Runner(
@@ -155,6 +158,7 @@ def read_record(store: TrackingStore, run_id: str) -> Record:
         inputs=run.inputs,
         experiment=experiment,
         run_name=run.name,
+        threads=int(threads) if (threads := run.tags.get(tag.THREADS, "")).isdigit() else None,
     )
     return Record(run_id, run.status, experiment, config, launch)
 
@@ -196,5 +200,6 @@ def reproduce(store: TrackingStore, run_id: str):
         experiment=record.experiment,
         run_name=f"reproduce-{run_id[:8]}",
         tags={tag.REPRODUCES: run_id},
+        threads=record.launch.threads,
     )
     return run(launch, store)

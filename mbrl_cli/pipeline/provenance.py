@@ -58,7 +58,10 @@ def package_versions() -> dict[str, str]:
 
 
 def run_tags(config: RunConfig, preset: str) -> dict[str, str]:
+    import torch
+
     return {
+        tag.THREADS: str(torch.get_num_threads()),
         tag.PRESET: preset,
         tag.CONFIG_HASH: config_hash(config),
         tag.PIPELINE_NAME: config.pipeline,

@@ -8,7 +8,6 @@ never starts a process: its FAILED run holds the message); the others go on.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from mbrl_cli.pipeline.spec import LoopBlock, load_pipeline
 from mbrl_cli.sweep import summary
 from mbrl_cli.sweep.executors import Trial, TrialOutcome, make_executor
 from mbrl_cli.sweep.grid import Cell, cells, parse_grid
+from mbrl_cli.threads import usable_cores
 from mbrl_cli.tracking import RunLog, RunRecord, TrackingStore
 from mbrl_cli.tracking import tags as tag
 from mbrl_cli.tracking.store import FAILED, FINISHED, KILLED
@@ -75,7 +75,7 @@ class Sweep:
         pipeline = load_pipeline(base.pipeline)
         offline = not any(isinstance(s, LoopBlock) for s in pipeline.steps)
         self.reuse = offline if reuse is None else reuse
-        cores = os.cpu_count() or 1
+        cores = usable_cores()
         self.workers = max(1, min(workers or cores, len(self.cells)))
         self.threads = max(1, cores // self.workers)
         if (

@@ -20,6 +20,7 @@ GIT_DIRTY = "mbrl.git_dirty"
 VERSION = "mbrl.version"  # mbrl's own; `VERSION.<package>` for the others
 INPUT_PREFIX = "mbrl.input."  # + artifact name: the URI a run was given
 REPRODUCES = "mbrl.reproduces"
+THREADS = "mbrl.threads"  # torch's intra-op threads: float reductions depend on them
 
 # checkpoints and outcomes
 CHECKPOINT_DIR = "mbrl.checkpoint_dir"
