@@ -4,6 +4,10 @@
 - dream: imagined transitions/s of the default CPU `mlp` and `tdmpc` models for a batch of
   parallel dreams, and that rate as a fraction of the float32 matmul rate measured here
 - rssm_update: seconds per update on 16 sequences x 50 frames of 64x64x3
+- updates: model updates/s of the `mlp`, `tdmpc` and `rssm` kinds at their presets'
+  sizes (pendulum-pets, pendulum-tdmpc, pendulum-dreamer), the FLOPs of one update
+  (forward, backward and optimizer, counted by torch's FlopCounterMode) and the rate
+  they reach as a fraction of the matmul rate measured in the same process
 
     python benchmarks/world_models.py [--threads N]
 """
@@ -16,7 +20,9 @@ import time
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
+from mbrl_cli.actor_critic.checkpoint import ActorCheckpoint
 from mbrl_cli.config import resolve_config
 from mbrl_cli.config.schema import EnvConfig
 from mbrl_cli.data.sequences import SequenceSampler
@@ -58,6 +64,75 @@ def collect(env_cfg: EnvConfig, steps: int, seed: int = 0):
     with make_env(env_cfg) as env:
         episodes, _ = collect_steps(env, RandomPolicy(spec.action_dim, rng), steps, rng)
     return spec, episodes
+
+
+UPDATE_PRESETS = {"mlp": "pendulum-pets", "tdmpc": "pendulum-tdmpc", "rssm": "pendulum-dreamer"}
+
+
+def update_rates(episodes, matmul: float, repeats: int = 20) -> dict[str, dict]:
+    """Updates/s of each kind on batches of real Pendulum windows at its preset's sizes."""
+    rates = {}
+    for kind, preset in UPDATE_PRESETS.items():
+        cfg = resolve_config(preset, [f"model.kind={kind}"])
+        spec = describe_env(cfg.env)
+        checkpoint = ModelCheckpoint.fresh(cfg.model, spec, CPU)
+        model, trainer = checkpoint.model, checkpoint.trainer
+        model.prepare_fit(episodes)
+        sampler = SequenceSampler(episodes, model.sequence_length, CPU, shorten=True,
+                                  pad_ends=model.pads_episode_ends)  # fmt: skip
+        rng = np.random.default_rng(3)
+        batches = [sampler.sample(cfg.model.batch_size, rng) for _ in range(repeats + 3)]
+        for batch in batches[:3]:
+            trainer._step(batch)
+        started = time.perf_counter()
+        for batch in batches[3:]:
+            trainer._step(batch)
+        seconds = (time.perf_counter() - started) / repeats
+        with FlopCounterMode(display=False) as counter:
+            trainer._step(batches[0])
+        gflop = counter.get_total_flops() / 1e9
+        rates[kind] = {
+            "preset": preset,
+            "batch_size": cfg.model.batch_size,
+            "window": sampler.length,
+            "updates_per_s": 1 / seconds,
+            "gflop_per_update": gflop,
+            "gflops": gflop / seconds,
+            "fraction_of_matmul": gflop / seconds / matmul,
+        }
+    rates["actor"] = _actor_rate(episodes, matmul, repeats)
+    return rates
+
+
+def _actor_rate(episodes, matmul: float, repeats: int) -> dict:
+    """Actor-critic updates/s in imagination, pendulum-dreamer's actor on its mlp model."""
+    dreamer = resolve_config("pendulum-dreamer")
+    world = ModelCheckpoint.fresh(dreamer.model, describe_env(dreamer.env), CPU)
+    world.model.prepare_fit(episodes)
+    sampler = SequenceSampler(episodes, 1, CPU)
+    checkpoint = ActorCheckpoint.fresh(dreamer.actor, world, CPU)
+    rng = np.random.default_rng(4)
+    starts = [sampler.sample(dreamer.actor.batch_size, rng)["obs"][:, 0] for _ in range(3)]
+    latents = [world.model.initial_latent(s).detach() for s in starts]
+    update = checkpoint.agent.update
+    for z in latents:
+        update(world.model, z)
+    started = time.perf_counter()
+    for i in range(repeats):
+        update(world.model, latents[i % 3])
+    seconds = (time.perf_counter() - started) / repeats
+    with FlopCounterMode(display=False) as counter:
+        update(world.model, latents[0])
+    gflop = counter.get_total_flops() / 1e9
+    return {
+        "preset": "pendulum-dreamer",
+        "batch_size": dreamer.actor.batch_size,
+        "horizon": dreamer.actor.horizon,
+        "updates_per_s": 1 / seconds,
+        "gflop_per_update": gflop,
+        "gflops": gflop / seconds,
+        "fraction_of_matmul": gflop / seconds / matmul,
+    }
 
 
 def main() -> None:
@@ -104,6 +179,7 @@ def main() -> None:
             "fraction_of_matmul": rate * flops / 1e9 / result["matmul_gflops"],
         }
     result["dream"] = dream
+    result["updates"] = update_rates(episodes, result["matmul_gflops"])
 
     pixel_cfg = resolve_config(
         "pendulum-diagnostics", ["env.id=InvertedPendulum-v5", "env.obs=pixels", "model.kind=rssm"]

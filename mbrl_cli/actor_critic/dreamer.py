@@ -84,8 +84,9 @@ class ActorCritic:
             )
         return truncated_returns(imagined.rewards, imagined.continues, cfg.discount)
 
-    def update(self, model: WorldModel, start: Tensor) -> dict[str, float]:
-        """One actor and one critic step from start latents [B, D]."""
+    def update(self, model: WorldModel, start: Tensor) -> dict[str, Tensor]:
+        """One actor and one critic step from start latents [B, D]. Its figures come back
+        as 0-d tensors on the device, for the caller to read once after many updates."""
         cfg = self.cfg
         with frozen(model):
             imagined = self.imagine(model, start.detach())
@@ -122,12 +123,12 @@ class ActorCritic:
                 slow.lerp_(fast, cfg.slow_critic_tau)
         self.updates += 1
         return {
-            "actor/imagined_return": float(imagined.rewards.detach().sum(0).mean()),
-            "actor/target_mean": float(returns.detach().mean()),
-            "actor/actor_loss": actor_loss.item(),
-            "actor/critic_loss": critic_loss.item(),
-            "actor/entropy": float(entropy.detach().mean()),
-            "actor/return_scale": float(scale),
+            "actor/imagined_return": imagined.rewards.detach().sum(0).mean(),
+            "actor/target_mean": returns.detach().mean(),
+            "actor/actor_loss": actor_loss.detach(),
+            "actor/critic_loss": critic_loss.detach(),
+            "actor/entropy": entropy.detach().mean(),
+            "actor/return_scale": scale.detach(),
         }
 
     def _check_finite(self, name: str, loss: Tensor) -> None:

@@ -33,7 +33,8 @@ def open_loop_errors(
     model: WorldModel, batch: dict[str, Tensor], context: int, horizon: int, pixels: bool
 ) -> tuple[np.ndarray, np.ndarray, list[Tensor]]:
     """Per-k mean squared error of open-loop predictions made with the logged actions,
-    after `context` real observations; also the predicted latents."""
+    after `context` real observations; also the predicted latents. The errors stay on the
+    device until the rollout ends (one host transfer, not one per imagined step)."""
     obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
     latent = model.observe(obs[:, :context], actions[:, : context - 1])[:, -1]
     errors, reward_errors, latents = [], [], []
@@ -46,10 +47,11 @@ def open_loop_errors(
             target = real.float() / 255.0 if pixels else real.float()
         else:  # compare in latent space with what the encoder makes of the real frame
             predicted, target = latent, model.target_features(real)
-        errors.append(((predicted - target) ** 2).flatten(1).mean(1).mean().item())
-        reward_errors.append(((reward - rewards[:, t]) ** 2).mean().item())
+        errors.append(((predicted - target) ** 2).flatten(1).mean(1).mean())
+        reward_errors.append(((reward - rewards[:, t]) ** 2).mean())
         latents.append(latent)
-    return np.array(errors), np.array(reward_errors), latents
+    both = torch.stack([torch.stack(errors), torch.stack(reward_errors)]).double().cpu().numpy()
+    return both[0], both[1], latents
 
 
 def _dream_gif(

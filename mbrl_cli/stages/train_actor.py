@@ -55,13 +55,15 @@ def train_actor(ctx: StageContext) -> None:
     sampler = SequenceSampler(
         dataset, length, ctx.device, shorten=True, pad_ends=model.pads_episode_ends
     )
-    history: list[dict[str, float]] = []
+    history: list[dict[str, torch.Tensor]] = []
     for _ in range(cfg.updates):
         history.append(
             checkpoint.agent.update(model, start_latents(ctx, model, sampler, cfg.batch_size))
         )
-    if history:
-        keys = history[0].keys()
-        ctx.log.metrics({k: float(np.mean([h[k] for h in history[-20:]])) for k in keys})
+    if history:  # the last 20 updates' means, read from the device at once
+        keys = list(history[0])
+        rows = torch.stack([torch.stack([h[k].float() for k in keys]) for h in history[-20:]])
+        columns = zip(*rows.tolist(), strict=True)
+        ctx.log.metrics({k: float(np.mean(c)) for k, c in zip(keys, columns, strict=True)})
         ctx.log.metrics({"actor/updates": float(checkpoint.agent.updates)})
     ctx.produce("actor", checkpoint)
