@@ -437,7 +437,7 @@ def doctor(tracking_uri: TrackingUriOpt = None) -> None:
     from mbrl_cli.doctor import run_checks
 
     checks = run_checks(tracking_uri)
-    checks_table([(c.name, c.ok, c.detail, c.fix) for c in checks])
+    checks_table([(c.name, c.ok, c.detail, c.fix, c.warning) for c in checks])
     if not all(c.ok for c in checks):
         raise typer.Exit(1)
 
@@ -448,10 +448,12 @@ def config_show(preset: PresetArg, overrides: OverridesArg = None) -> None:
     from mbrl_cli.config import resolve_config
     from mbrl_cli.config.resolve import config_yaml
     from mbrl_cli.pipeline.launch import check_model_kind
+    from mbrl_cli.pipeline.spec import load_pipeline
 
     try:
         config = resolve_config(preset, overrides or [])
         check_model_kind(config)
+        load_pipeline(config.pipeline)
     except UserError as exc:
         _fail(str(exc), 2)
     typer.echo(config_yaml(config), nl=False)

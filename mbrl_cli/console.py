@@ -56,13 +56,12 @@ def differences_table(original: str, new: str, differences: list) -> None:
     stderr.print(table)
 
 
-def checks_table(rows: list[tuple[str, bool, str, str]]) -> None:
-    """`mbrl doctor`: one row per check, with what to do when it failed."""
+def checks_table(rows: list[tuple[str, bool, str, str, bool]]) -> None:
+    """`mbrl doctor`: one row per check (ok, a warning or FAIL), with what to do."""
     table = Table(title="mbrl doctor", title_justify="left")
     for column in ("check", "result", "detail", "fix"):
         table.add_column(column, overflow="fold")
-    for name, ok, detail, fix in rows:
-        table.add_row(
-            name, "[green]ok[/]" if ok else "[bold red]FAIL[/]", detail, "" if ok else fix
-        )
+    for name, ok, detail, fix, warning in rows:
+        result = "[yellow]note[/]" if warning else "[green]ok[/]" if ok else "[bold red]FAIL[/]"
+        table.add_row(name, result, detail, fix if warning or not ok else "")
     stderr.print(table)

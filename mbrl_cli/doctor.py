@@ -26,6 +26,7 @@ class Check:
     ok: bool
     detail: str
     fix: str = ""
+    warning: bool = False  # worth knowing, but nothing to repair: does not fail doctor
 
 
 def check_torch() -> Check:
@@ -153,9 +154,10 @@ def check_cores() -> Check:
     runs = "1 other mbrl run" if len(others) == 1 else f"{len(others)} other mbrl runs"
     return Check(
         "cores",
-        False,
+        True,
         f"oversubscribed: {runs} (pid {pids}) share the cores; {detail}",
         "let them finish before timing anything; runs started now share the cores",
+        warning=True,
     )
 
 

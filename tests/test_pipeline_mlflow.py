@@ -15,6 +15,7 @@ from mlflow.tracking import MlflowClient
 
 from mbrl_cli.data import Episodes
 from mbrl_cli.stages import STAGES
+from mbrl_cli.tracking.compare import is_timing_metric
 from tests.conftest import RANDOM, TINY, running_runs, wait_for_runs
 
 
@@ -197,7 +198,11 @@ def test_ctrl_c_marks_runs_killed(cli, client, monkeypatch) -> None:
 def test_same_seed_gives_identical_metrics(cli, client, seed) -> None:
     first = json.loads(cli("run", "quickstart", *TINY, f"seed={seed}", "--json").stdout)
     second = json.loads(cli("run", "quickstart", *TINY, f"seed={seed}", "--json").stdout)
-    assert first["metrics"] == second["metrics"]
+
+    def measured(summary: dict) -> dict:
+        return {k: v for k, v in summary["metrics"].items() if not is_timing_metric(k)}
+
+    assert measured(first) == measured(second)
 
 
 def test_quickstart_evaluates_only_after_its_loop(cli, client) -> None:

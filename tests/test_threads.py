@@ -53,5 +53,6 @@ def test_only_computing_mbrl_commands_count() -> None:
 
 def test_doctor_says_when_other_runs_share_the_cores(another_run) -> None:
     check = check_cores()
-    assert not check.ok and "oversubscribed" in check.detail
+    assert check.warning and "oversubscribed" in check.detail
+    assert check.ok  # a busy machine is nothing to repair: doctor still passes
     assert str(another_run.pid) in check.detail

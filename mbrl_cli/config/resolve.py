@@ -19,6 +19,13 @@ from mbrl_cli.errors import UserError
 from mbrl_cli.resources import bundled_dir
 
 PRESET_SUFFIX = ".yaml"
+SHOWN_CHARS = 80  # of a bad value echoed in an error line
+
+
+def shown(value: Any) -> str:
+    """A value as an error line shows it: its repr, cut to SHOWN_CHARS."""
+    text = repr(value)
+    return text if len(text) <= SHOWN_CHARS else f"{text[:SHOWN_CHARS]}... ({len(text)} chars)"
 
 
 @dataclass(frozen=True)
@@ -51,7 +58,11 @@ def _preset_path(name_or_path: str) -> Path:
 
 def _read_yaml(path: Path) -> dict[str, Any]:
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{path}: not UTF-8 text (byte {exc.start}); a preset is YAML") from None
+    except OSError as exc:
+        raise UserError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark else ""
@@ -91,11 +102,11 @@ def parse_override(word: str) -> tuple[str, Any]:
     key, sep, raw = word.partition("=")
     key = key.strip()
     if not sep or not key:
-        raise UserError(f"override '{word}' is not of the form key=value")
+        raise UserError(f"override {shown(word)} is not of the form key=value")
     try:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError:
-        raise UserError(f"{key}: value '{raw}' is not valid YAML") from None
+        raise UserError(f"{key}: value {shown(raw)} is not valid YAML") from None
     return key, value
 
 
@@ -125,8 +136,8 @@ def _validation_message(exc: ValidationError) -> str:
             problems.append(str(error["ctx"]["error"]))  # a section's rule: it names its keys
         else:
             got = error.get("input")
-            shown = "" if isinstance(got, dict) else f" (got {got!r})"
-            problems.append(f"{address}: {error['msg']}{shown}")
+            echo = "" if isinstance(got, dict) else f" (got {shown(got)})"
+            problems.append(f"{address}: {error['msg']}{echo}")
     return "; ".join(problems)
 
 

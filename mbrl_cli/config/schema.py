@@ -49,7 +49,10 @@ class CollectConfig(Section):
 class EvaluateConfig(Section):
     episodes: int = Field(5, ge=1, le=1000, description="Evaluation episodes.")
     seed: int = Field(
-        1_000_000, ge=0, description="Episode i is reset with seed+i: the same for every run."
+        1_000_000,
+        ge=0,
+        lt=2**32 - 1000,
+        description="Episode i is reset with seed+i: the same for every run.",
     )
     policy: Literal["random", "planner", "actor"] = Field(
         "random", description="Policy to evaluate."
@@ -286,7 +289,9 @@ class InputsConfig(Section):
 class RunConfig(Section):
     description: str = Field("", description="One line shown by `mbrl presets`.")
     pipeline: str = Field("collect-evaluate", description="Pipeline name from pipelines/.")
-    seed: int = Field(0, ge=0, description="Seeds python, numpy, torch and the envs.")
+    seed: int = Field(
+        0, ge=0, lt=2**32, description="Seeds python, numpy, torch and the envs (< 2^32)."
+    )
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present.")
     target_return: float | None = Field(
         None, description="Evaluation return whose first reach logs real_steps_to_target."

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from mbrl_cli import __version__
-from mbrl_cli.errors import UserError
+from mbrl_cli.errors import UserError, cause
 
 META_NAME = "meta.json"
 # The layout of saved models, actors and pipeline checkpoints. Raised whenever a change
@@ -49,6 +49,17 @@ def write_meta(data_file: Path, kind: str, **extra: Any) -> None:
     (data_file.parent / META_NAME).write_text(json.dumps(meta, indent=2))
 
 
+def read_meta(meta: Path) -> dict[str, Any]:
+    """A `meta.json`'s record; a file that is not a JSON object is a user error naming it."""
+    try:
+        record = json.loads(meta.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{meta} is not valid JSON ({cause(exc, 120)})") from None
+    if not isinstance(record, dict):
+        raise UserError(f"{meta} is not a JSON object")
+    return record
+
+
 def locate_verified(path: Path, file_name: str, what: str) -> Path:
     """The data file of a saved folder (or the file itself), its digest checked when a
     `meta.json` records one; a missing file or a mismatch is a user error."""
@@ -58,7 +69,7 @@ def locate_verified(path: Path, file_name: str, what: str) -> Path:
         raise UserError(f"{what} not found: {data_file}")
     meta = data_file.parent / META_NAME
     if meta.is_file():
-        recorded = json.loads(meta.read_text()).get("sha256")
+        recorded = read_meta(meta).get("sha256")
         if recorded and recorded != file_digest(data_file):
             raise UserError(f"{what} {data_file}: content digest does not match {META_NAME}")
     return data_file

@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from mbrl_cli.config.schema import RunConfig
-from mbrl_cli.data.digests import META_NAME, file_digest
+from mbrl_cli.data.digests import META_NAME, file_digest, read_meta
 from mbrl_cli.loop.state import Evaluation, LoopState
 from mbrl_cli.pipeline.artifacts import load_artifact
 from mbrl_cli.pipeline.provenance import code_digest
@@ -70,7 +70,7 @@ def input_digest(path: Path) -> str:
     folder = path if path.is_dir() else path.parent
     meta = folder / META_NAME
     if meta.is_file():
-        recorded = json.loads(meta.read_text()).get("sha256")
+        recorded = read_meta(meta).get("sha256")
         if recorded:
             return str(recorded)
     if path.is_file():

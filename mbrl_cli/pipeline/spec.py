@@ -88,15 +88,27 @@ def parse_pipeline(name: str, data: Any, where: str) -> Pipeline:
 
 
 def load_pipeline(name: str) -> Pipeline:
-    path = bundled_dir("pipelines") / f"{name}.yaml"
-    if not path.is_file():
-        known = ", ".join(sorted(p.stem for p in path.parent.glob("*.yaml")))
-        raise UserError(f"pipeline: unknown pipeline '{name}' (known: {known})")
+    """A bundled pipeline by name, or a pipeline file given explicitly as a .yaml path."""
+    if name.endswith((".yaml", ".yml")):
+        path = Path(name)
+        if not path.is_file():
+            raise UserError(f"pipeline: file not found: {name}")
+        return parse_pipeline(path.stem, _read(path), str(path))
+    folder = bundled_dir("pipelines")
+    known = sorted(p.stem for p in folder.glob("*.yaml"))
+    if name not in known:
+        raise UserError(
+            f"pipeline: unknown pipeline '{name[:80]}' (known: {', '.join(known)}; "
+            "or a .yaml file path)"
+        )
+    path = folder / f"{name}.yaml"
     return parse_pipeline(name, _read(path), str(path))
 
 
 def _read(path: Path) -> Any:
     try:
-        return yaml.safe_load(path.read_text())
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot be read as YAML text ({type(exc).__name__})") from None
     except yaml.YAMLError as exc:
         raise UserError(f"{path}: invalid YAML ({exc})") from None

@@ -10,13 +10,14 @@ from __future__ import annotations
 import fcntl
 import os
 import shutil
+import sys
 import tempfile
 import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from mbrl_cli.errors import UserError
+from mbrl_cli.errors import UserError, cause
 from mbrl_cli.tracking import tags as tag
 from mbrl_cli.tracking.records import MetricPoint, RunRecord, run_record
 
@@ -35,6 +36,53 @@ def default_tracking_uri() -> str:
 
 def _is_local_store(uri: str) -> bool:
     return uri.startswith("sqlite:")
+
+
+KNOWN_SCHEMES = ("sqlite", "http", "https", "postgresql", "mysql", "mssql", "databricks")
+SERVER_TRIES = 3
+SERVER_TIMEOUT_S = 4.0
+
+
+def _check_local_store(db: Path) -> None:
+    """A sqlite store's file and folder must be a writable file and folder."""
+    folder = db.parent
+    for parent in (folder, *folder.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                raise UserError(f"tracking store {db}: {parent} is a file, not a folder")
+            try:  # a real write: permission bits say nothing to root or of a read-only mount
+                tempfile.TemporaryFile(dir=parent).close()
+            except OSError as exc:
+                raise UserError(
+                    f"tracking store {db}: the folder {parent} is not writable "
+                    f"({exc.strerror or exc})"
+                ) from None
+            break
+    if db.exists() and not (db.is_file() and os.access(db, os.R_OK | os.W_OK)):
+        raise UserError(f"tracking store {db} is not a writable file")
+
+
+def _wait_for_server(uri: str) -> None:
+    """A tracking server that does not answer fails the command in seconds, naming it; one
+    that is merely slow gets a few tries, each said on stderr."""
+    import urllib.error
+    import urllib.request
+
+    url = uri.rstrip("/") + "/health"
+    problem = ""
+    for attempt in range(1, SERVER_TRIES + 1):
+        try:
+            with urllib.request.urlopen(url, timeout=SERVER_TIMEOUT_S):
+                return
+        except urllib.error.HTTPError:
+            return  # it answers (a server without /health, or behind a proxy)
+        except (OSError, ValueError) as exc:
+            problem = str(getattr(exc, "reason", exc))[:120]
+        if attempt < SERVER_TRIES:
+            print(f"tracking server {uri} does not answer ({problem}); "
+                  f"trying again ({attempt + 1}/{SERVER_TRIES})", file=sys.stderr)  # fmt: skip
+            time.sleep(1.0)
+    raise UserError(f"tracking server {uri} does not answer ({problem}): is it running?")
 
 
 LOCK_RETRIES = 40
@@ -204,12 +252,29 @@ class TrackingStore:
         from mlflow.tracking import MlflowClient
 
         self.uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or default_tracking_uri()
+        scheme = self.uri.split(":", 1)[0].split("+", 1)[0] if ":" in self.uri else ""
+        if scheme not in KNOWN_SCHEMES:
+            raise UserError(
+                f"tracking URI {self.uri[:120]}: unknown scheme '{scheme[:20]}' (use "
+                "sqlite:///PATH for a local store or http://HOST:PORT for a tracking server)"
+            )
         if _is_local_store(self.uri):
             db = Path(self.uri.removeprefix("sqlite:///"))
-            with _file_lock(db.with_name(db.name + ".lock")):  # creating the db, migrating it
-                self.client = _RetryingClient(MlflowClient(tracking_uri=self.uri))
-                self.client.search_experiments(max_results=1)
+            _check_local_store(db)
+            try:
+                with _file_lock(db.with_name(db.name + ".lock")):  # creating, migrating the db
+                    self.client = _RetryingClient(MlflowClient(tracking_uri=self.uri))
+                    self.client.search_experiments(max_results=1)
+            except UserError:
+                raise
+            except Exception as exc:
+                raise UserError(
+                    f"tracking store {db} is unreadable ({cause(exc, 100)}); to start a new "
+                    f"store, move it aside: mv {db} {db}.broken"
+                ) from None
         else:
+            if scheme in ("http", "https"):
+                _wait_for_server(self.uri)
             self.client = _RetryingClient(MlflowClient(tracking_uri=self.uri))
         self.scratch = tempfile.mkdtemp(prefix="mbrl-")
 

@@ -1,0 +1,101 @@
+"""Input a hostile user gives: one line naming the key or file, exit 2, no traceback, and
+nothing left RUNNING in the store."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import running_runs
+
+
+def _refused(result, named: str) -> None:
+    assert result.exit_code == 2, result.output
+    assert named in result.output, result.output
+    assert "Traceback" not in result.output
+    assert len(result.output.strip().splitlines()[-1]) < 600  # one line, not an echo
+
+
+def test_a_preset_that_is_not_text_is_refused(cli, tmp_path: Path) -> None:
+    preset = tmp_path / "binary.yaml"
+    preset.write_bytes(b"\xff\xfe\x00\x01binary")
+    _refused(cli("run", str(preset)), f"{preset}: not UTF-8 text")
+
+
+@pytest.mark.parametrize("seed", ["4294967296", "99999999999999999999"])
+def test_a_seed_past_32_bits_is_refused(cli, client, seed: str) -> None:
+    _refused(cli("run", "quickstart", f"seed={seed}"), "seed: Input should be less than")
+    assert not running_runs(client)
+
+
+def test_a_huge_override_value_is_not_echoed_whole(cli) -> None:
+    result = cli("run", "quickstart", "collect.steps=" + "x" * 1_000_000)
+    _refused(result, "collect.steps")
+    assert len(result.output) < 1000
+
+
+def test_a_pipeline_must_be_bundled_or_an_explicit_yaml_path(cli, tmp_path: Path) -> None:
+    evil = tmp_path / "evil.yaml"
+    evil.write_text("stages: [collect]\n")
+    relative = "../" * 12 + str(evil.with_suffix("")).lstrip("/")
+    _refused(cli("run", "quickstart", f"pipeline={relative}"), "pipeline: unknown pipeline")
+    _refused(cli("config", "show", "quickstart", f"pipeline={relative}", store=False),
+             "pipeline: unknown pipeline")  # fmt: skip
+
+
+def test_a_meta_json_that_is_not_json_is_refused(cli, tmp_path: Path) -> None:
+    folder = tmp_path / "dataset"
+    folder.mkdir()
+    (folder / "episodes.npz").write_bytes(b"PK")
+    (folder / "meta.json").write_text("{not json")
+    _refused(cli("fit-model", "quickstart", "--dataset", str(folder)),
+             f"{folder / 'meta.json'} is not valid JSON")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("uri", "named"),
+    [
+        ("foo://bar", "tracking URI foo://bar: unknown scheme 'foo'"),
+        ("sqlite:///{tmp}/a-file/runs/mlflow.db", "a-file is a file, not a folder"),
+    ],
+)
+def test_a_tracking_uri_that_cannot_be_a_store_is_refused(cli, tmp_path, uri, named) -> None:
+    (tmp_path / "a-file").write_text("")
+    result = cli("run", "quickstart", "--tracking-uri", uri.format(tmp=tmp_path), store=False)
+    _refused(result, named)
+
+
+def test_a_corrupted_store_is_refused_with_how_to_start_a_new_one(cli, tmp_path) -> None:
+    db = tmp_path / "mlflow.db"
+    db.write_bytes(b"SQLite format 3\x00" + bytes(range(256)) * 20)
+    result = cli("run", "quickstart", "--tracking-uri", f"sqlite:///{db}", store=False)
+    _refused(result, f"tracking store {db} is unreadable")
+    assert f"mv {db} {db}.broken" in result.output
+
+
+def test_a_tracking_server_that_does_not_answer_fails_within_seconds(cli) -> None:
+    started = time.perf_counter()
+    result = cli("run", "quickstart", "--tracking-uri", "http://127.0.0.1:9", store=False)
+    _refused(result, "tracking server http://127.0.0.1:9 does not answer")
+    assert time.perf_counter() - started < 20
+
+
+@pytest.fixture()
+def read_only_folder(tmp_path: Path):
+    folder = tmp_path / "read-only"
+    folder.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(folder)],
+                             capture_output=True)  # fmt: skip
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a read-only tmpfs here: {mounted.stderr.decode().strip()}")
+    yield folder
+    subprocess.run(["umount", str(folder)], check=False)
+
+
+def test_a_store_in_a_read_only_folder_is_refused_naming_it(cli, read_only_folder) -> None:
+    db = read_only_folder / "mlflow.db"
+    result = cli("run", "quickstart", "--tracking-uri", f"sqlite:///{db}", store=False)
+    _refused(result, f"the folder {read_only_folder} is not writable")
