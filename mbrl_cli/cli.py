@@ -78,9 +78,12 @@ def _root(
 
 
 def _fail(message: str, code: int) -> None:
+    from rich.markup import escape
+
     from mbrl_cli.console import stderr
 
-    stderr.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    # escaped: a message may hold brackets ("[steps, action_dim]") that are not markup
+    stderr.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 

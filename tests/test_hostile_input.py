@@ -99,3 +99,77 @@ def test_a_store_in_a_read_only_folder_is_refused_naming_it(cli, read_only_folde
     db = read_only_folder / "mlflow.db"
     result = cli("run", "quickstart", "--tracking-uri", f"sqlite:///{db}", store=False)
     _refused(result, f"the folder {read_only_folder} is not writable")
+
+
+def _episodes_file(tmp_path: Path, **changes) -> Path:
+    import numpy as np
+
+    from tests.systems import linear_episodes
+
+    arrays = dict(linear_episodes(3, 10).flat())
+    arrays.update(changes)
+    path = tmp_path / "episodes.npz"
+    np.savez(path, **arrays)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("change", "named"),
+    [
+        ({"episode_lengths": [10, 10, 11]}, "observations has 33 rows"),
+        ({"episode_lengths": [10, -10, 30]}, "episode_lengths must be positive integers"),
+        ({"episode_lengths": [10.0, 10.0, 10.0]}, "episode_lengths must be positive integers"),
+        ({"rewards": ["a"] * 30}, "rewards must be floating point"),
+        ({"terminated": [0.5] * 30}, "terminated must be boolean"),
+        ({"actions": [0.1] * 30}, "actions must be [steps, action_dim]"),
+    ],
+)
+def test_an_episodes_file_of_the_wrong_layout_is_refused(cli, tmp_path, change, named) -> None:
+    import numpy as np
+
+    path = _episodes_file(tmp_path, **{k: np.asarray(v) for k, v in change.items()})
+    _refused(cli("fit-model", "quickstart", "--dataset", str(path)), named)
+
+
+def test_a_dataset_of_another_task_is_refused_naming_both(cli, tmp_path) -> None:
+    path = _episodes_file(tmp_path)  # a 2-d state, 1-d action system
+    result = cli("fit-model", "quickstart", "--dataset", str(path))
+    _refused(result, "observations (2,), actions 1), but env.id=Pendulum-v1 has observations (3,)")
+
+
+@pytest.fixture(scope="module")
+def reacher_model_file(tmp_path_factory) -> Path:
+    from mbrl_cli.config import resolve_config
+    from mbrl_cli.envs import describe_env
+    from mbrl_cli.models.checkpoint import ModelCheckpoint
+
+    cfg = resolve_config("quickstart", ["env.id=Reacher-v5", "model.hidden=16"])
+    checkpoint = ModelCheckpoint.fresh(cfg.model, describe_env(cfg.env), "cpu")
+    return checkpoint.save(tmp_path_factory.mktemp("reacher") / "model")
+
+
+def test_a_model_of_another_task_is_refused_naming_both(cli, reacher_model_file) -> None:
+    result = cli("plan", "quickstart", "plan.use_value=false", "--model", str(reacher_model_file))
+    _refused(result, "made for Reacher-v5 (observations (10,), actions 2)")
+
+
+def test_a_bare_model_file_with_one_byte_changed_is_refused(cli, tmp_path, reacher_model_file):
+    data = bytearray(reacher_model_file.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    bare = tmp_path / "model.pt"  # no meta.json beside it: no digest to check
+    bare.write_bytes(bytes(data))
+    result = cli("plan", "quickstart", "env.id=Reacher-v5", "plan.use_value=false",
+                 "--model", str(bare))  # fmt: skip
+    _refused(result, f"model checkpoint {bare} is damaged")
+
+
+def test_a_bare_intact_model_file_is_used_and_said_to_carry_no_digest(
+    cli, tmp_path, reacher_model_file
+) -> None:
+    bare = tmp_path / "model.pt"
+    bare.write_bytes(reacher_model_file.read_bytes())
+    result = cli("plan", "quickstart", "env.id=Reacher-v5", "plan.use_value=false",
+                 "plan.samples=16", "plan.elites=2", "plan.iterations=1", "plan.horizon=2",
+                 "env.max_episode_steps=5", "--model", str(bare))  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert f"--model {bare} carries no digest" in " ".join(result.stderr.split())

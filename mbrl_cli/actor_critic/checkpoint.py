@@ -9,7 +9,13 @@ import torch
 
 from mbrl_cli.actor_critic.dreamer import ActorCritic
 from mbrl_cli.config.schema import ActorConfig
-from mbrl_cli.data.digests import check_format, format_stamp, locate_verified, write_meta
+from mbrl_cli.data.digests import (
+    check_archive,
+    check_format,
+    format_stamp,
+    locate_verified,
+    write_meta,
+)
 from mbrl_cli.errors import UserError, cause
 from mbrl_cli.models.checkpoint import ModelCheckpoint
 
@@ -46,6 +52,7 @@ class ActorCheckpoint:
     @classmethod
     def load(cls, path: Path, device: torch.device | str = "cpu") -> ActorCheckpoint:
         file = locate_verified(path, FILE_NAME, "actor checkpoint")
+        check_archive(file, "actor checkpoint")
         try:
             payload = torch.load(file, map_location=device, weights_only=True)
         except Exception as exc:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,18 @@ def write_meta(data_file: Path, kind: str, **extra: Any) -> None:
     """`meta.json` beside `data_file`: its kind, digest and whatever else describes it."""
     meta = {"kind": kind, **extra, "sha256": file_digest(data_file)}
     (data_file.parent / META_NAME).write_text(json.dumps(meta, indent=2))
+
+
+def check_archive(file: Path, what: str) -> None:
+    """A torch checkpoint is a zip archive with a CRC per entry: a changed byte shows there
+    even where no meta.json records a digest of the whole file."""
+    try:
+        with zipfile.ZipFile(file) as archive:
+            damaged = archive.testzip()
+    except (OSError, zipfile.BadZipFile, EOFError, ValueError) as exc:
+        raise UserError(f"{what} {file} is not a readable checkpoint ({cause(exc, 120)})") from None
+    if damaged is not None:
+        raise UserError(f"{what} {file} is damaged: {damaged} fails its checksum")
 
 
 def read_meta(meta: Path) -> dict[str, Any]:

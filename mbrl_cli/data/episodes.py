@@ -98,6 +98,7 @@ class Episodes:
             raise UserError(f"dataset {npz} cannot be read ({cause(exc)})") from None
         if "episode_lengths" not in arrays or "actions" not in arrays:
             raise UserError(f"dataset {npz} is not an mbrl episodes file")
+        _check_layout(arrays, f"dataset {npz}")
         return cls.from_flat(arrays)
 
     @classmethod
@@ -116,3 +117,35 @@ class Episodes:
             obs_at += steps + 1
             trans_at += steps
         return episodes
+
+
+FLOAT_KEYS = ("actions", "rewards", "successes")
+BOOL_KEYS = ("terminated", "truncated")
+
+
+def _check_layout(arrays: dict[str, np.ndarray], what: str) -> None:
+    """Shapes and kinds a saved dataset must have before it is split into episodes: a
+    file that is not what it claims is refused naming the key, not crashed on later."""
+    lengths = arrays["episode_lengths"]
+    if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or (lengths < 1).any():
+        raise UserError(f"{what}: episode_lengths must be positive integers, one per episode")
+    steps, episodes = int(lengths.sum()), len(lengths)
+    for key, values in arrays.items():
+        if key == "episode_lengths":
+            continue
+        rows = steps + episodes if key in PER_OBS else steps
+        if values.ndim == 0 or len(values) != rows:
+            raise UserError(
+                f"{what}: {key} has {values.shape[0] if values.ndim else 0} rows, but the "
+                f"episode_lengths ({episodes} episodes, {steps} steps) need {rows}"
+            )
+        if key in FLOAT_KEYS and values.dtype.kind != "f":
+            raise UserError(f"{what}: {key} must be floating point, not {values.dtype}")
+        if key in BOOL_KEYS and values.dtype.kind != "b":
+            raise UserError(f"{what}: {key} must be boolean, not {values.dtype}")
+        if key in PER_OBS and values.dtype.kind not in "fiu":
+            raise UserError(f"{what}: {key} must be numbers, not {values.dtype}")
+    if arrays["actions"].ndim != 2:
+        raise UserError(
+            f"{what}: actions must be [steps, action_dim], not {arrays['actions'].shape}"
+        )

@@ -10,7 +10,13 @@ from typing import Any
 import torch
 
 from mbrl_cli.config.schema import ModelConfig
-from mbrl_cli.data.digests import check_format, format_stamp, locate_verified, write_meta
+from mbrl_cli.data.digests import (
+    check_archive,
+    check_format,
+    format_stamp,
+    locate_verified,
+    write_meta,
+)
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.errors import UserError, cause
 from mbrl_cli.models import build_model
@@ -56,6 +62,7 @@ class ModelCheckpoint:
     @classmethod
     def load(cls, path: Path, device: torch.device | str = "cpu") -> ModelCheckpoint:
         file = locate_verified(path, FILE_NAME, "model checkpoint")
+        check_archive(file, "model checkpoint")
         try:
             payload = torch.load(file, map_location=device, weights_only=True)
         except Exception as exc:

@@ -7,12 +7,16 @@ import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from mbrl_cli.config import resolve_config
 from mbrl_cli.config.schema import RunConfig
 from mbrl_cli.errors import UserError
 from mbrl_cli.tracking import TrackingStore
 from mbrl_cli.tracking import tags as tag
+
+if TYPE_CHECKING:
+    from mbrl_cli.envs import EnvSpec
 
 # Which artifact each learned policy acts from, and which stage makes it.
 NEEDS = {"planner": "model", "actor": "actor"}
@@ -78,6 +82,42 @@ def check_acting(config: RunConfig, stages: Iterable[str], inputs: Iterable[str]
         )
 
 
+def check_fits_task(name: str, uri: str, value: Any, spec: EnvSpec) -> None:
+    """An input made on another task (other observation or action shapes) is refused
+    before any run opens, naming both tasks' shapes."""
+    made_for = getattr(value, "spec", None) or getattr(getattr(value, "world", None), "spec", None)
+    if made_for is not None:
+        theirs = (tuple(made_for.obs_shape), made_for.action_dim, made_for.env_id)
+    elif hasattr(value, "flat") and len(value):
+        flat = value.flat()
+        obs, actions = flat["observations"], flat["actions"]
+        theirs = (tuple(obs.shape[1:]), int(actions.shape[1]), "its task")
+    else:
+        return
+    ours = (tuple(spec.obs_shape), spec.action_dim)
+    if theirs[:2] != ours:
+        raise UserError(
+            f"--{name} {uri[:120]}: made for {theirs[2]} (observations {theirs[0]}, actions "
+            f"{theirs[1]}), but env.id={spec.env_id} has observations {ours[0]}, actions {ours[1]}"
+        )
+
+
+def _note_undigested(paths: dict[str, Path]) -> None:
+    """Says which inputs carry no digest (a bare file): nothing vouches for their bytes."""
+    from mbrl_cli.console import stderr
+    from mbrl_cli.data.digests import META_NAME
+
+    for name, path in paths.items():
+        folder = path if path.is_dir() else path.parent
+        if not (folder / META_NAME).is_file():
+            stderr.print(
+                f"note: --{name} {path} carries no digest ({META_NAME}); its own checks "
+                "(archive checksums, names and shapes) passed",
+                highlight=False,
+                markup=False,
+            )
+
+
 def build_runner(launch: Launch, store: TrackingStore):
     """Checks everything that can be wrong before a run opens, then builds the Runner."""
     from mbrl_cli.data.relabel import check_goal_relabel
@@ -108,6 +148,9 @@ def build_runner(launch: Launch, store: TrackingStore):
     configure_threads(launch.threads)
     paths = {name: store.fetch_artifact(uri) for name, uri in given.items()}
     loaded = {name: load_artifact(name, path, device) for name, path in paths.items()}
+    for name, value in loaded.items():
+        check_fits_task(name, given[name], value, spec)
+    _note_undigested(paths)
     runner = Runner(
         replace(launch, inputs=given),
         spec,
