@@ -218,3 +218,31 @@ def test_doctor_passes_here_and_names_a_fix_when_rendering_fails(cli, monkeypatc
     result = cli("doctor")
     assert result.exit_code == 1
     assert "FAIL" in result.stderr and "apt-get install" in result.stderr
+
+
+def test_a_run_being_written_cannot_be_resumed_by_a_second_process(tmp_path: Path) -> None:
+    """One writer per run: a resume while the run's own process is alive is refused,
+    naming it; once that process is gone (SIGKILL), a resume takes the run over."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    long = [*RESUMABLE, "loop.env_steps=20000"]  # still running when the resume comes
+    writer = _mbrl("run", "quickstart", *long, uri=uri)
+    checkpoints = tmp_path / "checkpoints"
+    deadline = time.monotonic() + 240
+    while not list(checkpoints.glob("*/ckpt-000001")):
+        assert writer.poll() is None and time.monotonic() < deadline
+        time.sleep(0.1)
+    (run_id,) = [p.name for p in checkpoints.iterdir()]
+    second = _mbrl("run", "--resume", run_id, uri=uri)
+    _, err = second.communicate(timeout=120)
+    assert second.returncode == 2
+    assert f"run {run_id} is being written by pid {writer.pid}" in err
+    assert "Traceback" not in err
+    writer.send_signal(signal.SIGKILL)
+    writer.wait()
+    takeover = _mbrl("run", "--resume", run_id, uri=uri)
+    store = TrackingStore(uri)
+    while "mbrl.resumed_from" not in store.get_run(run_id).tags:  # it holds the run now
+        assert takeover.poll() is None and time.monotonic() < deadline + 120
+        time.sleep(0.2)
+    takeover.send_signal(signal.SIGKILL)
+    takeover.wait()

@@ -34,6 +34,7 @@ from mbrl_cli.pipeline.checkpoint import (
 from mbrl_cli.pipeline.launch import Launch
 from mbrl_cli.pipeline.runs import RunBook
 from mbrl_cli.pipeline.spec import LoopBlock, Pipeline, StageStep
+from mbrl_cli.pipeline.writer import WriterLock
 from mbrl_cli.stages import STAGES
 from mbrl_cli.tracking import RunLog, TrackingStore
 from mbrl_cli.tracking import tags as tag
@@ -109,6 +110,7 @@ class Runner:
         self._envs: dict[str, MbrlEnv] = {}
         self._failing: RunLog | None = None
         self._checkpoints: Path | None = None  # the checkpoint folder of a pipeline run
+        self._writer: WriterLock | None = None
         self._last_checkpoint_steps = 0
         self.budget = TimeBudget(store)  # restarted when a run opens
 
@@ -118,6 +120,8 @@ class Runner:
         with self.budget.spend("tracking"):  # provenance (git, code digest) and MLflow
             root = self.runs.open_pipeline(self.launch.run_name or pipeline.name)
         self._checkpoints = self.store.checkpoint_dir(root.run_id)
+        self._writer = WriterLock(self._checkpoints)
+        self._writer.acquire(root.run_id)  # a new run: nobody else holds it
         root.set_tags({tag.CHECKPOINT_DIR: str(self._checkpoints)})
         return self._guarded(lambda: self._pipeline_body(pipeline, Position()))
 
@@ -126,9 +130,11 @@ class Runner:
         into the same runs: metric values already stored are not sent again. Its time
         budget covers this process's share of the run."""
         self.budget = TimeBudget(self.store)
+        self._checkpoints = self.store.checkpoint_dir(run_id)
+        self._writer = WriterLock(self._checkpoints)
+        self._writer.acquire(run_id)  # before the run is touched: refused while it is written
         with self.budget.spend("tracking"):
             root = self.runs.reopen(run_id)
-        self._checkpoints = self.store.checkpoint_dir(run_id)
         folder = latest_checkpoint(self._checkpoints)
         counts: dict[str, dict[str, int]] = {}
         last: dict[str, dict[str, float]] = {}
@@ -328,6 +334,8 @@ class Runner:
             for env in self._envs.values():
                 env.close()
             self._envs.clear()
+            if self._writer is not None:
+                self._writer.release()
         time_budget = self.budget.metrics(self.state.env_steps)
         root.log_metrics(time_budget, self.state.env_steps)
         self.runs.finish(FINISHED)
