@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import os
 import signal
 import sys
 from pathlib import Path
@@ -415,12 +416,14 @@ def ui(
     if uri.startswith("http"):
         typer.echo(uri)
         return
+    # One light server: one worker, no job executor (MLflow's defaults start ~17 processes).
     command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,
-               "--host", "127.0.0.1", "--port", str(port)]  # fmt: skip
+               "--host", "127.0.0.1", "--port", str(port), "--workers", "1"]  # fmt: skip
     if uri.startswith("sqlite:///"):
         db = Path(uri.removeprefix("sqlite:///"))
         command += ["--default-artifact-root", (db.parent / "artifacts").resolve().as_uri()]
-    process = subprocess.Popen(command)
+    env = dict(os.environ, MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false")
+    process = subprocess.Popen(command, env=env)
     typer.echo(f"http://127.0.0.1:{port}", err=False)
     sys.stdout.flush()
     try:
