@@ -226,6 +226,8 @@ def reproduce(
     from mbrl_cli.tracking.compare import metric_differences, run_tree_metrics
 
     def body(store: Any) -> Any:
+        nonlocal run_id
+        run_id = store.resolve_run_id(run_id)
         for warning in launch.code_warnings(store, run_id):
             stderr.print(f"[yellow]warning:[/] {warning}", highlight=False)
         result = launch.reproduce(store, run_id)

@@ -225,24 +225,32 @@ def test_a_run_being_written_cannot_be_resumed_by_a_second_process(tmp_path: Pat
     naming it; once that process is gone (SIGKILL), a resume takes the run over."""
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     long = [*RESUMABLE, "loop.env_steps=20000"]  # still running when the resume comes
-    writer = _mbrl("run", "quickstart", *long, uri=uri)
-    checkpoints = tmp_path / "checkpoints"
-    deadline = time.monotonic() + 240
-    while not list(checkpoints.glob("*/ckpt-000001")):
-        assert writer.poll() is None and time.monotonic() < deadline
-        time.sleep(0.1)
-    (run_id,) = [p.name for p in checkpoints.iterdir()]
-    second = _mbrl("run", "--resume", run_id, uri=uri)
-    _, err = second.communicate(timeout=120)
-    assert second.returncode == 2
-    assert f"run {run_id} is being written by pid {writer.pid}" in err
-    assert "Traceback" not in err
-    writer.send_signal(signal.SIGKILL)
-    writer.wait()
-    takeover = _mbrl("run", "--resume", run_id, uri=uri)
-    store = TrackingStore(uri)
-    while "mbrl.resumed_from" not in store.get_run(run_id).tags:  # it holds the run now
-        assert takeover.poll() is None and time.monotonic() < deadline + 120
-        time.sleep(0.2)
-    takeover.send_signal(signal.SIGKILL)
-    takeover.wait()
+    started: list[subprocess.Popen] = []
+    try:
+        writer = _mbrl("run", "quickstart", *long, uri=uri)
+        started.append(writer)
+        checkpoints = tmp_path / "checkpoints"
+        deadline = time.monotonic() + 240
+        while not list(checkpoints.glob("*/ckpt-000001")):
+            assert writer.poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        (run_id,) = [p.name for p in checkpoints.iterdir()]
+        second = _mbrl("run", "--resume", run_id, uri=uri)
+        started.append(second)
+        _, err = second.communicate(timeout=120)
+        assert second.returncode == 2
+        assert f"run {run_id} is being written by pid {writer.pid}" in err
+        assert "Traceback" not in err
+        writer.send_signal(signal.SIGKILL)
+        writer.wait()
+        takeover = _mbrl("run", "--resume", run_id, uri=uri)
+        started.append(takeover)
+        store = TrackingStore(uri)
+        while "mbrl.resumed_from" not in store.get_run(run_id).tags:  # it holds the run now
+            assert takeover.poll() is None and time.monotonic() < deadline + 120
+            time.sleep(0.2)
+    finally:
+        for process in started:  # none may outlive the test
+            if process.poll() is None:
+                process.kill()
+                process.wait()

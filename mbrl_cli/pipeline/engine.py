@@ -9,6 +9,7 @@ resumes into the same runs; steps outside the loop can be served by the stage ca
 
 from __future__ import annotations
 
+import contextlib
 import random
 import shutil
 import traceback
@@ -122,6 +123,7 @@ class Runner:
         self._checkpoints = self.store.checkpoint_dir(root.run_id)
         self._writer = WriterLock(self._checkpoints)
         self._writer.acquire(root.run_id)  # a new run: nobody else holds it
+        self._announce(root)
         root.set_tags({tag.CHECKPOINT_DIR: str(self._checkpoints)})
         return self._guarded(lambda: self._pipeline_body(pipeline, Position()))
 
@@ -135,6 +137,7 @@ class Runner:
         self._writer.acquire(run_id)  # before the run is touched: refused while it is written
         with self.budget.spend("tracking"):
             root = self.runs.reopen(run_id)
+        self._announce(root)
         folder = latest_checkpoint(self._checkpoints)
         counts: dict[str, dict[str, int]] = {}
         last: dict[str, dict[str, float]] = {}
@@ -159,6 +162,11 @@ class Runner:
         with self.budget.spend("tracking"):
             self.runs.open_stage_alone(stage)
         return self._guarded(lambda: self._run_step(StageStep(stage), cacheable=True))
+
+    def _announce(self, root: RunLog) -> None:
+        """The run id and where to watch it, before the run spends any time."""
+        where = self.store.run_address(self.experiment_id, root.run_id)
+        stderr.print(f"run {root.run_id} ({self.launch.preset}): {where}", highlight=False)
 
     def _env(self, role: str) -> MbrlEnv:
         if role not in self._envs:
@@ -341,6 +349,9 @@ class Runner:
         self.runs.finish(FINISHED)
         if self._checkpoints is not None:  # its artifacts are logged: nothing left to resume
             shutil.rmtree(self._checkpoints, ignore_errors=True)
+            for folder in (self._checkpoints.parent, self._checkpoints.parent.parent):
+                with contextlib.suppress(OSError):  # only folders left empty go
+                    folder.rmdir()
         self._print_summary()
         stderr.print(share_line(time_budget), highlight=False)
         return RunResult(

@@ -135,7 +135,7 @@ def build_runner(launch: Launch, store: TrackingStore):
     if config.env.obs == "pixels" and configure_rendering_backend() is None:
         raise UserError(INSTALL_HINT)
     pipeline = load_pipeline(config.pipeline) if launch.stage is None else None
-    given = _given_inputs(config, launch.inputs)
+    given = {k: store.resolve_uri(v) for k, v in _given_inputs(config, launch.inputs).items()}
     check_acting(config, pipeline.stage_names() if pipeline else [launch.stage], given)
     spec = describe_env(config.env)
     check_goal_relabel(
@@ -182,8 +182,10 @@ class Record:
 
 
 def read_record(store: TrackingStore, run_id: str) -> Record:
-    """The run's config (from its `config.yaml`), preset, stage and inputs, from MLflow alone."""
+    """The run's config (from its `config.yaml`), preset, stage and inputs, from MLflow alone;
+    `run_id` may be a unique prefix."""
     run = store.get_run(run_id)
+    run_id = run.run_id
     if run.kind not in (tag.PIPELINE, tag.STAGE_RUN):
         raise UserError(f"run {run_id} is not an mbrl pipeline or stage run")
     if run.parent_id and run.kind == tag.STAGE_RUN:
@@ -209,6 +211,7 @@ def read_record(store: TrackingStore, run_id: str) -> Record:
 def resume(store: TrackingStore, run_id: str):
     """Continues a pipeline run that was killed or crashed, from its last checkpoint."""
     record = read_record(store, run_id)
+    run_id = record.run_id
     if record.launch.stage is not None:
         raise UserError(f"run {run_id} is a single stage; only pipeline runs can be resumed")
     if record.status == "FINISHED":
@@ -235,6 +238,7 @@ def code_warnings(store: TrackingStore, run_id: str) -> list[str]:
 def reproduce(store: TrackingStore, run_id: str):
     """Re-runs a logged run from its own config.yaml into a new run."""
     record = read_record(store, run_id)
+    run_id = record.run_id
     launch = Launch(
         config=record.config,
         preset=record.launch.preset,

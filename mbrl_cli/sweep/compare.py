@@ -17,10 +17,10 @@ def expand(store: TrackingStore, ids: list[str]) -> list[RunRecord]:
     """Each id's runs: a sweep stands for its trials, a run for itself."""
     runs: list[RunRecord] = []
     for run_id in ids:
-        run = store.get_run(run_id)
+        run = store.get_run(run_id)  # a unique prefix is enough
         if run.kind == tag.SWEEP:
-            trials = store.sweep_runs(run_id, run.experiment_id)
-            runs.extend(t for t in trials if t.run_id != run_id)
+            trials = store.sweep_runs(run.run_id, run.experiment_id)
+            runs.extend(t for t in trials if t.run_id != run.run_id)
         else:
             runs.append(run)
     if not runs:

@@ -38,6 +38,8 @@ def _is_local_store(uri: str) -> bool:
     return uri.startswith("sqlite:")
 
 
+RUN_ID_CHARS = 32
+MIN_PREFIX = 6
 KNOWN_SCHEMES = ("sqlite", "http", "https", "postgresql", "mysql", "mssql", "databricks")
 SERVER_TRIES = 3
 SERVER_TIMEOUT_S = 4.0
@@ -290,6 +292,13 @@ class TrackingStore:
         """Wall seconds this store has spent talking to MLflow so far."""
         return self.client.seconds
 
+    def run_address(self, experiment_id: str, run_id: str) -> str:
+        """Where the MLflow UI shows a run: on the tracking server, or under `mbrl ui`."""
+        page = f"#/experiments/{experiment_id}/runs/{run_id}"
+        if self.uri.startswith(("http://", "https://")):
+            return f"{self.uri.rstrip('/')}/{page}"
+        return f"http://127.0.0.1:5000/{page} (start it with `mbrl ui`)"
+
     def checkpoint_dir(self, run_id: str) -> Path:
         return self.local_root / "checkpoints" / run_id
 
@@ -339,10 +348,39 @@ class TrackingStore:
     def delete_run(self, run_id: str) -> None:
         self.client.delete_run(run_id)
 
+    def resolve_run_id(self, given: str) -> str:
+        """A full run id from a unique prefix of at least MIN_PREFIX characters (the short
+        ids tables print); ambiguous or unknown prefixes are UserErrors naming them."""
+        given = given.strip()
+        if len(given) == RUN_ID_CHARS or not given:
+            return given
+        if len(given) < MIN_PREFIX:
+            raise UserError(f"run id '{given}' is too short: give at least {MIN_PREFIX} characters")
+        ids = [e.experiment_id for e in self.client.search_experiments()]
+        found = [] if not ids else [
+            run.info.run_id for run in self.client.search_runs(ids, max_results=50_000)
+            if run.info.run_id.startswith(given)
+        ]  # fmt: skip
+        if not found:
+            raise UserError(f"run {given} not found in {self.uri}")
+        if len(found) > 1:
+            shown = ", ".join(sorted(found)[:5])
+            raise UserError(f"run id '{given}' is ambiguous: {len(found)} runs start so ({shown})")
+        return found[0]
+
+    def resolve_uri(self, uri: str) -> str:
+        """`runs:/<prefix>/path` with the full run id; any other URI or path as it is."""
+        if not uri.startswith("runs:/"):
+            return uri
+        run_id, sep, rest = uri.removeprefix("runs:/").partition("/")
+        return f"runs:/{self.resolve_run_id(run_id)}{sep}{rest}"
+
     def get_run(self, run_id: str) -> RunRecord:
-        """The run, or a UserError naming the id when the store has none."""
+        """The run (`run_id` may be a unique prefix), or a UserError naming the id when the
+        store has none."""
         from mlflow.exceptions import MlflowException
 
+        run_id = self.resolve_run_id(run_id)
         try:
             return run_record(self.client.get_run(run_id))
         except MlflowException:
@@ -404,6 +442,8 @@ class TrackingStore:
             return path
         from mlflow.artifacts import download_artifacts
         from mlflow.exceptions import MlflowException
+
+        uri = self.resolve_uri(uri)
 
         destination = tempfile.mkdtemp(prefix="input-", dir=self.scratch)
         try:
