@@ -254,3 +254,51 @@ def test_a_run_being_written_cannot_be_resumed_by_a_second_process(tmp_path: Pat
             if process.poll() is None:
                 process.kill()
                 process.wait()
+
+
+@pytest.fixture()
+def small_disk(tmp_path: Path):
+    folder = tmp_path / "small-disk"
+    folder.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(folder)],
+                             capture_output=True)  # fmt: skip
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a 3 MB tmpfs here: {mounted.stderr.decode().strip()}")
+    yield folder
+    subprocess.run(["umount", "-l", str(folder)], check=False)
+
+
+def test_a_full_disk_fails_the_run_in_one_line_and_keeps_the_last_checkpoint(small_disk) -> None:
+    """The store, its artifacts and the checkpoints share a 3 MB disk that fills up: the
+    command exits 1 naming what was being written, with no traceback; the last checkpoint
+    written whole still loads; what was logged before stays readable."""
+    uri = f"sqlite:///{small_disk / 'mlflow.db'}"
+    process = _mbrl("run", "quickstart", *TINY, "loop.env_steps=600", "collect.steps=200",
+                    "checkpoint.every=100", uri=uri)  # fmt: skip
+    _, err = process.communicate(timeout=300)
+    assert process.returncode == 1, err[-2000:]
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("error: run ") and "writing " in last and "failed" in last
+    (folder,) = (small_disk / "checkpoints").iterdir()
+    assert not list(folder.glob(".ckpt-*"))  # no half-written checkpoint left behind
+    restored = load_checkpoint(latest_checkpoint(folder), "cpu")
+    assert restored.state.env_steps > 0
+    store = TrackingStore(uri)
+    stages = {run.stage: run for run in store.child_runs(folder.name)}
+    assert "collect/return_mean" in stages["collect"].metrics  # logged before the disk filled
+    store.close()
+
+
+def test_scratch_folders_of_killed_processes_are_removed_by_the_next_store(tracking_uri) -> None:
+    import tempfile
+
+    dead = subprocess.Popen(["true"])  # a pid whose process is gone
+    dead.wait()
+    left = Path(tempfile.gettempdir()) / f"mbrl-{dead.pid}-leftover"
+    alive = Path(tempfile.gettempdir()) / f"mbrl-{os.getpid()}-in-use"
+    left.mkdir(exist_ok=True)
+    alive.mkdir(exist_ok=True)
+    TrackingStore(tracking_uri).close()
+    assert not left.exists() and alive.exists()
+    alive.rmdir()

@@ -92,21 +92,14 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def write_checkpoint(
-    root: Path,
+def _write_staged(
+    staging: Path,
     state: LoopState,
     position: Position,
-    *,
     metric_counts: dict[str, dict[str, int]],
     last_metrics: dict[str, dict[str, float]],
-) -> Path:
-    """Writes checkpoint n+1 beside the others, then points LATEST at it."""
-    root.mkdir(parents=True, exist_ok=True)
-    previous = latest_checkpoint(root)
-    number = int(previous.name.split("-")[1]) + 1 if previous else 1
-    name = f"ckpt-{number:06d}"
-    staging = root / f".{name}.tmp-{os.getpid()}"
-    shutil.rmtree(staging, ignore_errors=True)
+) -> None:
+    """The checkpoint's files and manifest, under a name no reader looks at, synced."""
     staging.mkdir()
     for artifact, value in state.artifacts.items():
         value.save(staging / "artifacts" / artifact)
@@ -130,6 +123,28 @@ def write_checkpoint(
     manifest = {str(p.relative_to(staging)): file_digest(p) for p in files}
     (staging / MANIFEST).write_text(json.dumps(manifest, indent=1))
     _fsync_tree(staging)
+
+
+def write_checkpoint(
+    root: Path,
+    state: LoopState,
+    position: Position,
+    *,
+    metric_counts: dict[str, dict[str, int]],
+    last_metrics: dict[str, dict[str, float]],
+) -> Path:
+    """Writes checkpoint n+1 beside the others, then points LATEST at it."""
+    root.mkdir(parents=True, exist_ok=True)
+    previous = latest_checkpoint(root)
+    number = int(previous.name.split("-")[1]) + 1 if previous else 1
+    name = f"ckpt-{number:06d}"
+    staging = root / f".{name}.tmp-{os.getpid()}"
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        _write_staged(staging, state, position, metric_counts, last_metrics)
+    except BaseException:  # a full disk, a kill: no half-written folder stays behind
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
     final = root / name
     os.rename(staging, final)
     pointer = root / f".{LATEST}.tmp-{os.getpid()}"

@@ -22,7 +22,7 @@ import numpy as np
 
 from mbrl_cli.console import stderr, summary_table
 from mbrl_cli.envs import EnvSpec, MbrlEnv, make_env
-from mbrl_cli.errors import UserError
+from mbrl_cli.errors import UserError, cause
 from mbrl_cli.loop import LoopState, StageContext, StageLog
 from mbrl_cli.pipeline.budget import TimeBudget, share_line
 from mbrl_cli.pipeline.cache import StageCache
@@ -67,10 +67,23 @@ class ArtifactWriteError(RuntimeError):
 class RunFailed(Exception):
     """A run crashed; it is marked FAILED in the store with what was logged so far."""
 
-    def __init__(self, run_id: str, cause: BaseException) -> None:
-        super().__init__(f"run {run_id} failed: {type(cause).__name__}: {cause}")
+    def __init__(self, run_id: str, cause: BaseException, unrecorded: str | None = None) -> None:
+        message = f"run {run_id} failed: {type(cause).__name__}: {cause}"
+        if unrecorded is not None:
+            message += (
+                f"; the store could not record the failure ({unrecorded}), so its runs may "
+                "still read RUNNING: free the space, then `mbrl run --resume` it"
+            )
+        super().__init__(message)
         self.run_id = run_id
         self.cause = cause
+
+
+def _write_problem(exc: BaseException) -> str:
+    """What stopped a write, in a few words (an OSError's strerror, else its message)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    return cause(exc, 160)
 
 
 def seed_everything(seed: int) -> None:
@@ -166,7 +179,8 @@ class Runner:
     def _announce(self, root: RunLog) -> None:
         """The run id and where to watch it, before the run spends any time."""
         where = self.store.run_address(self.experiment_id, root.run_id)
-        stderr.print(f"run {root.run_id} ({self.launch.preset}): {where}", highlight=False)
+        stderr.print(f"run {root.run_id} ({self.launch.preset}): {where}", highlight=False,
+                     soft_wrap=True)  # fmt: skip
 
     def _env(self, role: str) -> MbrlEnv:
         if role not in self._envs:
@@ -222,13 +236,20 @@ class Runner:
         runs = self.runs.all()
         for run in runs:
             run.flush()
-        folder = write_checkpoint(
-            self._checkpoints,
-            self.state,
-            position,
-            metric_counts={self.runs.key(r): dict(r.metric_counts) for r in runs},
-            last_metrics={self.runs.key(r): dict(r.last_metrics) for r in runs},
-        )
+        try:
+            folder = write_checkpoint(
+                self._checkpoints,
+                self.state,
+                position,
+                metric_counts={self.runs.key(r): dict(r.metric_counts) for r in runs},
+                last_metrics={self.runs.key(r): dict(r.last_metrics) for r in runs},
+            )
+        except (OSError, RuntimeError) as exc:  # the previous checkpoint stays as it was
+            previous = latest_checkpoint(self._checkpoints)
+            raise ArtifactWriteError(
+                f"writing a checkpoint into {self._checkpoints} failed ({_write_problem(exc)}); "
+                f"the last one loadable: {previous.name if previous else 'none'}"
+            ) from exc
         self._last_checkpoint_steps = self.state.env_steps
         runs[0].set_tags(
             {tag.LAST_CHECKPOINT: f"{folder.name} at {self.state.env_steps} env steps"}
@@ -310,9 +331,9 @@ class Runner:
                 folder = run.scratch_dir() / name
                 value.save(folder)
                 uris[name] = run.log_artifact_dir(folder, name)
-            except OSError as exc:  # e.g. a full disk: the artifacts logged before stay whole
+            except (OSError, RuntimeError) as exc:  # a full disk (torch.save: RuntimeError)
                 raise ArtifactWriteError(
-                    f"writing artifact '{name}' failed ({exc.strerror or exc}); "
+                    f"writing artifact '{name}' failed ({_write_problem(exc)}); "
                     f"logged before it: {', '.join(uris) or 'none'}"
                 ) from exc
         return {**self.cache.reused_uris, **uris}
@@ -330,14 +351,10 @@ class Runner:
             self.runs.finish(KILLED)
             raise
         except BaseException as exc:
-            root.log_metrics(self.budget.metrics(self.state.env_steps), self.state.env_steps)
-            failing = self._failing or root
-            failing.set_tags({tag.ERROR: f"{type(exc).__name__}: {exc}"[:4000]})
-            failing.log_text(traceback.format_exc(), "error.txt")
-            self.runs.finish(FAILED)
-            if isinstance(exc, UserError):
+            unrecorded = self._record_failure(root, exc, traceback.format_exc())
+            if isinstance(exc, UserError) and unrecorded is None:
                 raise
-            raise RunFailed(root.run_id, exc) from exc
+            raise RunFailed(root.run_id, exc, unrecorded) from exc
         finally:
             for env in self._envs.values():
                 env.close()
@@ -361,6 +378,24 @@ class Runner:
             metrics=dict(root.last_metrics),
             experiment_id=self.experiment_id,
         )
+
+    def _record_failure(self, root: RunLog, exc: BaseException, trace: str) -> str | None:
+        """Marks every run FAILED, the error on the stage that raised it. Returns why the
+        store could not take that (a full disk holds the store too), or None."""
+        problem = None
+        failing = self._failing or root
+        try:
+            root.log_metrics(self.budget.metrics(self.state.env_steps), self.state.env_steps)
+            failing.set_tags({tag.ERROR: f"{type(exc).__name__}: {exc}"[:4000]})
+            failing.log_text(trace, "error.txt")
+        except Exception as store_exc:
+            problem = cause(store_exc, 120)
+        for run in self.runs.all():
+            try:
+                run.finish(FAILED)
+            except Exception as store_exc:
+                problem = problem or cause(store_exc, 120)
+        return problem
 
     def _print_summary(self) -> None:
         rows = []

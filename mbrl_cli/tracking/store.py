@@ -8,6 +8,7 @@ once, and so that nothing global leaks between runs in one process.
 from __future__ import annotations
 
 import fcntl
+import logging
 import os
 import shutil
 import sys
@@ -43,6 +44,23 @@ MIN_PREFIX = 6
 KNOWN_SCHEMES = ("sqlite", "http", "https", "postgresql", "mysql", "mssql", "databricks")
 SERVER_TRIES = 3
 SERVER_TIMEOUT_S = 4.0
+
+
+SCRATCH_PREFIX = "mbrl-"
+
+
+def _remove_dead_scratch() -> None:
+    """Scratch folders of mbrl processes that died without removing theirs (a SIGKILL)."""
+    for folder in Path(tempfile.gettempdir()).glob(f"{SCRATCH_PREFIX}*-*"):
+        pid = folder.name.removeprefix(SCRATCH_PREFIX).split("-", 1)[0]
+        if not pid.isdigit():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(folder, ignore_errors=True)
+        except PermissionError:  # another user's live process
+            pass
 
 
 def _check_local_store(db: Path) -> None:
@@ -251,6 +269,9 @@ class TrackingStore:
     def __init__(self, tracking_uri: str | None = None) -> None:
         # MLflow prints run URLs to stdout for http stores; stdout is for scripts here.
         os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+        # Its sqlite layer logs schema migrations and every failed statement with a
+        # traceback; a failure reaches the user as one line of ours instead.
+        logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)
         from mlflow.tracking import MlflowClient
 
         self.uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or default_tracking_uri()
@@ -278,7 +299,8 @@ class TrackingStore:
             if scheme in ("http", "https"):
                 _wait_for_server(self.uri)
             self.client = _RetryingClient(MlflowClient(tracking_uri=self.uri))
-        self.scratch = tempfile.mkdtemp(prefix="mbrl-")
+        _remove_dead_scratch()
+        self.scratch = tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-")
 
     @property
     def local_root(self) -> Path:
