@@ -2,31 +2,73 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    Task,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
+from rich.text import Text
 
 stderr = Console(stderr=True)
 
 
+class _Rate(ProgressColumn):
+    """Items per second, once there is a rate to show."""
+
+    def __init__(self, unit: str) -> None:
+        super().__init__()
+        self.unit = unit
+
+    def render(self, task: Task) -> Text:
+        speed = task.finished_speed or task.speed
+        return Text(f"{speed:.1f} {self.unit}/s" if speed else f"- {self.unit}/s", style="dim")
+
+
+class Bar:
+    """What a loop reports its progress through: `advance(n)`, or `set(done, total)` when
+    the total only becomes known on the way (an early-stopping fit)."""
+
+    def __init__(self, progress: Progress, task: TaskID) -> None:
+        self._progress, self._task = progress, task
+
+    def advance(self, n: int = 1) -> None:
+        self._progress.advance(self._task, n)
+
+    def set(self, done: int, total: int) -> None:
+        self._progress.update(self._task, completed=done, total=total)
+
+
 @contextmanager
-def progress_bar(label: str, total: int) -> Iterator[Callable[[int], None]]:
-    """Yields `advance(n)`; the bar is drawn only on a terminal."""
+def progress_bar(label: str, total: int, unit: str = "", status: str = "") -> Iterator[Bar]:
+    """A bar with its rate and ETA after `status` (the pipeline's pass), on a terminal
+    only: logs and pipes get nothing."""
     progress = Progress(
-        TextColumn(f"[bold]{label}"),
+        TextColumn(f"[dim]{escape(status)}[/]" if status else ""),
+        TextColumn(f"[bold]{escape(label)}"),
         BarColumn(),
         MofNCompleteColumn(),
+        _Rate(unit or "items"),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
         TimeElapsedColumn(),
         console=stderr,
         transient=True,
         disable=not stderr.is_terminal,
     )
     with progress:
-        task = progress.add_task(label, total=total)
-        yield lambda n=1: progress.advance(task, n)
+        yield Bar(progress, progress.add_task(label, total=total))
 
 
 def summary_table(title: str, rows: list[tuple[str, str, dict[str, float]]]) -> None:

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mbrl_cli.config.schema import RunConfig
+from mbrl_cli.console import Bar, progress_bar
 from mbrl_cli.envs import EnvSpec, MbrlEnv
 from mbrl_cli.loop.state import LoopState
 
@@ -54,6 +56,11 @@ class StageContext:
     device: Any
     stage: str
     in_loop: bool = False  # run by a loop block, not once
+    status: str = ""  # where the pipeline is ("pass 3/5 · 600/1,000 real steps · eval -149.6")
+
+    def progress(self, label: str, total: int, unit: str = "") -> AbstractContextManager[Bar]:
+        """A progress bar for one of the stage's loops, after the pipeline's status."""
+        return progress_bar(label, total, unit, self.status)
 
     def produce(self, name: str, value: Any) -> None:
         """Hands an output to later stages in memory; it is logged as artifact `name`."""

@@ -25,6 +25,7 @@ from mbrl_cli.models.interface import WorldModel
 
 VAL_BATCHES = 8
 MetricsSink = Callable[[dict[str, float], int], None]
+Progress = Callable[[int, int], None]  # (updates done, updates planned) of this fit
 
 
 @dataclass
@@ -85,8 +86,10 @@ class ModelTrainer:
         rng: np.random.Generator,
         sink: MetricsSink,
         relabel: GoalRelabeler | None = None,
+        progress: Progress | None = None,
     ) -> FitReport:
-        """`relabel` gives training windows hindsight goals; validation keeps the real ones."""
+        """`relabel` gives training windows hindsight goals; validation keeps the real ones.
+        `progress` hears of each update (an early-stopping fit may end before the plan)."""
         device = self.model.device
         train, val = split_episodes(episodes, self.cfg.val_fraction, rng)
         self.model.prepare_fit(train)
@@ -104,18 +107,20 @@ class ModelTrainer:
             val, train_s.length, device, shorten=True, pad_ends=self.model.pads_episode_ends
         )
         started = time.perf_counter()
+        tell = progress or (lambda done, total: None)
         if self.model.fits_by_epochs:
-            report = self._fit_epochs(train_s, val_s, rng, sink)
+            report = self._fit_epochs(train_s, val_s, rng, sink, tell)
         else:
-            report = self._fit_updates(train_s, val_s, rng, sink)
+            report = self._fit_updates(train_s, val_s, rng, sink, tell)
         report.seconds = time.perf_counter() - started
         return report
 
-    def _fit_updates(self, train_s, val_s, rng, sink: MetricsSink) -> FitReport:
+    def _fit_updates(self, train_s, val_s, rng, sink: MetricsSink, tell: Progress) -> FitReport:
         losses, parts = [], {}
-        for _ in range(self.cfg.updates):
+        for done in range(1, self.cfg.updates + 1):
             loss, parts = self._step(train_s.sample(self.cfg.batch_size, rng))
             losses.append(loss)
+            tell(done, self.cfg.updates)
             if self.total_updates % 50 == 0:
                 sink(
                     {
@@ -128,11 +133,13 @@ class ModelTrainer:
         train_loss = float(np.mean(losses[-50:])) if losses else math.nan
         return FitReport(len(losses), train_loss, val_loss, 0.0, parts)
 
-    def _fit_epochs(self, train_s, val_s, rng, sink: MetricsSink) -> FitReport:
+    def _fit_epochs(self, train_s, val_s, rng, sink: MetricsSink, tell: Progress) -> FitReport:
         model = self.model
         best_val, best_state, stale, updates = math.inf, None, 0, 0
         epoch_losses: list[float] = []
         parts: dict[str, float] = {}
+        per_epoch = -(-train_s.num_windows // self.cfg.batch_size)
+        planned = per_epoch * self.cfg.mlp.max_epochs
         for epoch in range(self.cfg.mlp.max_epochs):
             order = rng.permutation(train_s.num_windows)
             epoch_losses = []
@@ -141,6 +148,7 @@ class ModelTrainer:
                 loss, parts = self._step(batch)
                 epoch_losses.append(loss)
                 updates += 1
+                tell(updates, planned)
             val_loss = self._validate(val_s, rng)
             sink(
                 {

@@ -176,6 +176,21 @@ class Runner:
             self.runs.open_stage_alone(stage)
         return self._guarded(lambda: self._run_step(StageStep(stage), cacheable=True))
 
+    def _status(self, in_loop: bool) -> str:
+        """'pass 3/5 · 600/1,000 real steps · eval -149.6': where a pipeline is, for the bars."""
+        cfg, state = self.config, self.state
+        parts = []
+        if in_loop:
+            per = max(cfg.collect.steps, 1)
+            passes = max(1, -(-max(cfg.loop.env_steps - cfg.collect.seed_steps, 0) // per))
+            parts.append(f"pass {state.iteration + 1}/{passes}")
+            parts.append(f"{state.env_steps:,}/{cfg.loop.env_steps:,} real steps")
+        elif state.env_steps:
+            parts.append(f"{state.env_steps:,} real steps")
+        if state.last_evaluation is not None:
+            parts.append(f"eval {state.last_evaluation.return_mean:.1f}")
+        return " · ".join(parts)
+
     def _announce(self, root: RunLog) -> None:
         """The run id and where to watch it, before the run spends any time."""
         where = self.store.run_address(self.experiment_id, root.run_id)
@@ -279,6 +294,7 @@ class Runner:
             device=self.device,
             stage=step.stage,
             in_loop=in_loop,
+            status=self._status(in_loop),
         )
         STAGES[step.stage].run(ctx)
         self._failing = None

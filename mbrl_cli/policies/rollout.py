@@ -113,6 +113,7 @@ def run_episodes_side_by_side(
     *,
     explore: bool,
     record_first: bool = False,
+    on_step: Callable[[int], None] | None = None,
 ) -> list[EpisodeResult]:
     """One episode per env, all stepping together: the policy acts for every episode still
     running in one batched call per step; an episode that ends leaves the batch."""
@@ -125,13 +126,16 @@ def run_episodes_side_by_side(
     running = list(range(len(envs)))
     while running:
         actions = policy.act_batch(np.stack([recorders[i].obs for i in running]), explore=explore)
-        still = []
+        still, spent = [], 0
         for row, i in enumerate(running):
             obs, reward, term, trunc, info = envs[i].step(actions[row])
             frame = envs[i].render_frame() if record_first and i == 0 else None
             recorders[i].add(actions[row], obs, reward, term, trunc, info, frame)
+            spent += info["env_steps"]
             if not (term or trunc):
                 still.append(row)
+        if on_step is not None:
+            on_step(spent)
         if len(still) < len(running):
             policy.keep(np.asarray(still, dtype=np.int64))
             running = [running[row] for row in still]

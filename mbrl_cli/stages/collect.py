@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 
-from mbrl_cli.console import progress_bar
 from mbrl_cli.data import Episodes
 from mbrl_cli.loop.context import StageContext
 from mbrl_cli.policies.factory import POLICY_SECTIONS, build_policy, policy_metrics
@@ -29,8 +28,10 @@ def collect(ctx: StageContext) -> None:
     name = "random" if seed_phase else cfg.policy
     policy = build_policy(ctx, name, ctx.state.rng, noise=cfg.exploration_noise)
     started = time.perf_counter()
-    with progress_bar("collect", total=budget) as advance:
-        new, spent = collect_steps(ctx.env("train"), policy, budget, ctx.state.rng, on_step=advance)
+    with ctx.progress("collect", total=budget, unit="steps") as bar:
+        new, spent = collect_steps(
+            ctx.env("train"), policy, budget, ctx.state.rng, on_step=bar.advance
+        )
     elapsed = time.perf_counter() - started
     dataset = ctx.state.artifacts.get("dataset")
     if dataset is None:

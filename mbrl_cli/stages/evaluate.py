@@ -45,16 +45,20 @@ def evaluate(ctx: StageContext) -> None:
     policy = build_policy(ctx, cfg.policy, rng)
     env = ctx.env("video" if cfg.video else "eval")
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
-    if cfg.batched and cfg.episodes > 1:
-        envs = [env] + [ctx.env(f"eval-{i}") for i in range(1, cfg.episodes)]
-        results = run_episodes_side_by_side(
-            envs, policy, seeds, explore=False, record_first=cfg.video
-        )
-    else:
-        results = [
-            run_episode(env, policy, seed=seed, explore=False, record_frames=cfg.video and i == 0)
-            for i, seed in enumerate(seeds)
-        ]
+    per = ctx.spec.max_episode_steps * ctx.spec.action_repeat  # raw steps of a full episode
+    with ctx.progress("evaluate", total=cfg.episodes * per, unit="steps") as bar:
+        if cfg.batched and cfg.episodes > 1:
+            envs = [env] + [ctx.env(f"eval-{i}") for i in range(1, cfg.episodes)]
+            results = run_episodes_side_by_side(
+                envs, policy, seeds, explore=False, record_first=cfg.video, on_step=bar.advance
+            )
+        else:
+            results = []
+            for i, seed in enumerate(seeds):
+                results.append(run_episode(env, policy, seed=seed, explore=False,
+                                           record_frames=cfg.video and i == 0,
+                                           on_step=bar.advance))  # fmt: skip
+                bar.set((i + 1) * per, cfg.episodes * per)  # an episode may end early
     returns = np.array([r.total_reward for r in results])
     metrics = {
         "eval/return_mean": float(returns.mean()),

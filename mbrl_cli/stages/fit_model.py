@@ -46,12 +46,14 @@ def fit_model(ctx: StageContext) -> None:
     if ctx.config.model.goal_relabel > 0:
         reward = goal_reward_function(ctx.config.env)
         relabel = GoalRelabeler(ctx.config.model.goal_relabel, ctx.spec.goal_dim, reward)
-    report = checkpoint.trainer.fit(
-        dataset,
-        ctx.state.rng,
-        lambda values, update: ctx.log.metrics(values, step=update),
-        relabel,
-    )
+    with ctx.progress("fit-model", total=ctx.config.model.updates, unit="updates") as bar:
+        report = checkpoint.trainer.fit(
+            dataset,
+            ctx.state.rng,
+            lambda values, update: ctx.log.metrics(values, step=update),
+            relabel,
+            progress=bar.set,
+        )
     metrics = {
         "model/train_loss": report.train_loss,
         "model/val_loss": report.val_loss,

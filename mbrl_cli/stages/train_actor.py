@@ -56,10 +56,11 @@ def train_actor(ctx: StageContext) -> None:
         dataset, length, ctx.device, shorten=True, pad_ends=model.pads_episode_ends
     )
     history: list[dict[str, torch.Tensor]] = []
-    for _ in range(cfg.updates):
-        history.append(
-            checkpoint.agent.update(model, start_latents(ctx, model, sampler, cfg.batch_size))
-        )
+    with ctx.progress("train-actor", total=cfg.updates, unit="updates") as bar:
+        for _ in range(cfg.updates):
+            starts = start_latents(ctx, model, sampler, cfg.batch_size)
+            history.append(checkpoint.agent.update(model, starts))
+            bar.advance()
     if history:  # the last 20 updates' means, read from the device at once
         keys = list(history[0])
         rows = torch.stack([torch.stack([h[k].float() for k in keys]) for h in history[-20:]])

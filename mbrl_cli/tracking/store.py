@@ -395,7 +395,10 @@ class TrackingStore:
         if not uri.startswith("runs:/"):
             return uri
         run_id, sep, rest = uri.removeprefix("runs:/").partition("/")
-        return f"runs:/{self.resolve_run_id(run_id)}{sep}{rest}"
+        try:
+            return f"runs:/{self.resolve_run_id(run_id)}{sep}{rest}"
+        except UserError as exc:
+            raise UserError(f"artifact not found: {uri[:200]} ({exc})") from None
 
     def get_run(self, run_id: str) -> RunRecord:
         """The run (`run_id` may be a unique prefix), or a UserError naming the id when the
