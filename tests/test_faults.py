@@ -150,6 +150,26 @@ def test_a_kill_while_writing_a_checkpoint_leaves_the_last_one(tmp_path, monkeyp
     assert isinstance(restored.state.artifacts["dataset"], Episodes)
 
 
+def test_a_checkpoint_renamed_but_never_pointed_at_is_replaced(tmp_path) -> None:
+    """A writer killed between renaming ckpt-N into place and moving LATEST to it leaves a
+    folder nothing points at; the resumed run's checkpoint N takes its place."""
+    from mbrl_cli.loop.state import LoopState
+    from mbrl_cli.pipeline.checkpoint import Position, write_checkpoint
+    from tests.systems import linear_episodes
+
+    state = LoopState.fresh(0)
+    state.produce("dataset", linear_episodes(2, 10), "collect")
+    state.env_steps = 10
+    write_checkpoint(tmp_path, state, Position(1), metric_counts={}, last_metrics={})
+    orphan = tmp_path / "ckpt-000002"
+    orphan.mkdir()
+    (orphan / "half.bin").write_bytes(b"left by a killed writer")
+    state.env_steps = 20
+    folder = write_checkpoint(tmp_path, state, Position(2), metric_counts={}, last_metrics={})
+    assert folder == orphan and not (orphan / "half.bin").exists()
+    assert load_checkpoint(latest_checkpoint(tmp_path), "cpu").state.env_steps == 20
+
+
 def test_a_tampered_pipeline_checkpoint_is_refused(tmp_path) -> None:
     from mbrl_cli.errors import UserError
     from mbrl_cli.loop.state import LoopState

@@ -70,7 +70,7 @@ def test_a_non_editable_install_finds_presets_and_pipelines(tmp_path: Path) -> N
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert built.returncode == 0, built.stderr[-2000:]
-    wheel = next(wheels.glob("mbrl-*.whl"))
+    wheel = next(wheels.glob("mbrl_cli-*.whl"))  # the distribution mbrl-cli
     installed = subprocess.run(
         [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(site),
          str(wheel)],

@@ -146,6 +146,8 @@ def write_checkpoint(
         shutil.rmtree(staging, ignore_errors=True)
         raise
     final = root / name
+    # A writer killed between this rename and LATEST's left a folder nothing points at.
+    shutil.rmtree(final, ignore_errors=True)
     os.rename(staging, final)
     pointer = root / f".{LATEST}.tmp-{os.getpid()}"
     pointer.write_text(name)
