@@ -244,3 +244,16 @@ def test_pixel_tdmpc_preset_runs_end_to_end(cli, client) -> None:
     )  # fmt: skip
     fits = _finished_stage_runs(client, result, "fit-model")
     assert fits and all(np.isfinite(r.data.metrics["model/value_loss"]) for r in fits)
+
+
+def test_runs_carry_mlflows_note_and_source_and_monotone_fit_curves(cli, client) -> None:
+    result = cli("run", "quickstart", *TINY, "loop.env_steps=400", "collect.steps=100",
+                 "--json")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    parent = client.get_run(json.loads(result.stdout)["run_id"])
+    assert parent.data.tags["mlflow.note.content"].startswith("Pendulum")
+    assert parent.data.tags["mlflow.source.name"] == "mbrl run quickstart"
+    assert "description" not in parent.data.params
+    fit = next(c for c in _children(client, parent) if c.data.tags["mbrl.stage"] == "fit-model")
+    steps = [m.step for m in client.get_metric_history(fit.info.run_id, "model/epoch_val_loss")]
+    assert len(steps) > 3 and steps == sorted(steps) and len(set(steps)) == len(steps)

@@ -140,7 +140,7 @@ class ModelTrainer:
         parts: dict[str, float] = {}
         per_epoch = -(-train_s.num_windows // self.cfg.batch_size)
         planned = per_epoch * self.cfg.mlp.max_epochs
-        for epoch in range(self.cfg.mlp.max_epochs):
+        for _ in range(self.cfg.mlp.max_epochs):
             order = rng.permutation(train_s.num_windows)
             epoch_losses = []
             for start in range(0, len(order), self.cfg.batch_size):
@@ -155,7 +155,7 @@ class ModelTrainer:
                     "model/epoch_train_loss": float(np.mean(epoch_losses)),
                     "model/epoch_val_loss": val_loss,
                 },
-                epoch,
+                self.total_updates,  # monotone over the fits of a loop (an epoch restarts)
             )
             if val_loss < best_val - 1e-6:
                 best_val, best_state, stale = val_loss, copy.deepcopy(model.state_dict()), 0

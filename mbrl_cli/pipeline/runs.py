@@ -69,12 +69,22 @@ class RunBook:
     def _open(self, name: str, extra_tags: dict[str, str], parent: RunLog | None = None) -> RunLog:
         launch = self.launch
         tags = {**run_tags(launch.config, launch.preset), **extra_tags}
+        tags.update({
+            tag.NOTE: launch.config.description,
+            tag.SOURCE_NAME: f"mbrl {launch.stage or 'run'} {launch.preset}",
+            tag.SOURCE_TYPE: "LOCAL",
+        })  # fmt: skip
+        if tag.GIT_COMMIT in tags:
+            tags[tag.SOURCE_GIT_COMMIT] = tags[tag.GIT_COMMIT]
         tags.update({tag.input_tag(k): v for k, v in (launch.inputs or {}).items()})
         if parent is None and launch.parent_run_id is not None:
             tags[tag.PARENT] = launch.parent_run_id
         run = self.store.start_run(self.experiment_id, name, parent=parent, tags=tags)
         try:
-            run.log_params(flatten_config(launch.config))
+            # the description is the run's note, not a param column
+            params = flatten_config(launch.config)
+            params.pop("description", None)
+            run.log_params(params)
             run.log_text(config_yaml(launch.config), "config.yaml")
         except BaseException as exc:  # not yet known to the engine: end it here
             run.finish(KILLED if isinstance(exc, KeyboardInterrupt) else FAILED)

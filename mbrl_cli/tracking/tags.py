@@ -4,6 +4,10 @@ and the stage cache read back. Values are strings, as MLflow stores them."""
 from __future__ import annotations
 
 PARENT = "mlflow.parentRunId"  # MLflow's own: the UI nests a run under this one
+NOTE = "mlflow.note.content"  # MLflow's own: the run's description in the UI
+SOURCE_NAME = "mlflow.source.name"  # MLflow's own: the UI's Source column
+SOURCE_TYPE = "mlflow.source.type"
+SOURCE_GIT_COMMIT = "mlflow.source.git.commit"
 
 KIND = "mbrl.kind"  # one of the kinds below
 PIPELINE, STAGE_RUN, SWEEP = "pipeline", "stage", "sweep"
