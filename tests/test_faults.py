@@ -16,7 +16,7 @@ import pytest
 from mbrl_cli.pipeline.checkpoint import latest_checkpoint, load_checkpoint
 from mbrl_cli.tracking import TrackingStore
 from mbrl_cli.tracking.compare import metric_differences, run_tree_metrics
-from tests.conftest import TINY, running_runs
+from tests.conftest import TINY, mounted_tmpfs, running_runs
 
 # three loop passes with a checkpoint after each collect, so a kill lands mid-run
 RESUMABLE = [*TINY, "loop.env_steps=500", "collect.steps=100", "checkpoint.every=100"]
@@ -278,14 +278,8 @@ def test_a_run_being_written_cannot_be_resumed_by_a_second_process(tmp_path: Pat
 
 @pytest.fixture()
 def small_disk(tmp_path: Path):
-    folder = tmp_path / "small-disk"
-    folder.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(folder)],
-                             capture_output=True)  # fmt: skip
-    if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a 3 MB tmpfs here: {mounted.stderr.decode().strip()}")
-    yield folder
-    subprocess.run(["umount", "-l", str(folder)], check=False)
+    with mounted_tmpfs(tmp_path / "small-disk", "size=3m") as folder:
+        yield folder
 
 
 def test_a_full_disk_fails_the_run_in_one_line_and_keeps_the_last_checkpoint(small_disk) -> None:

@@ -3,13 +3,12 @@ nothing left RUNNING in the store."""
 
 from __future__ import annotations
 
-import subprocess
 import time
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import running_runs
+from tests.conftest import mounted_tmpfs, running_runs
 
 
 def _refused(result, named: str) -> None:
@@ -85,14 +84,8 @@ def test_a_tracking_server_that_does_not_answer_fails_within_seconds(cli) -> Non
 
 @pytest.fixture()
 def read_only_folder(tmp_path: Path):
-    folder = tmp_path / "read-only"
-    folder.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(folder)],
-                             capture_output=True)  # fmt: skip
-    if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a read-only tmpfs here: {mounted.stderr.decode().strip()}")
-    yield folder
-    subprocess.run(["umount", str(folder)], check=False)
+    with mounted_tmpfs(tmp_path / "read-only", "ro,size=1m") as folder:
+        yield folder
 
 
 def test_a_store_in_a_read_only_folder_is_refused_naming_it(cli, read_only_folder) -> None:
