@@ -11,6 +11,7 @@ import json
 import os
 import signal
 import sys
+import time
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -402,6 +403,51 @@ def compare(
     paths = _with_store(tracking_uri, lambda store: compare_runs(store, ids, out))
     for path in paths:
         typer.echo(str(path))
+
+
+@app.command("runs")
+def list_runs(
+    experiment: Annotated[str | None, typer.Option(help="Only this experiment's runs.")] = None,
+    limit: Annotated[int, typer.Option(min=1, max=10_000, help="How many, newest first.")] = 20,
+    tracking_uri: TrackingUriOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """List recent runs: id, status, preset, key metrics (`mbrl runs --limit 5`)."""
+    from mbrl_cli.tracking import tags as tag
+
+    records = _with_store(tracking_uri, lambda store: store.recent_runs(experiment, limit))
+    rows = [
+        {
+            "run_id": r.run_id,
+            "name": r.name,
+            "kind": r.kind,
+            "status": r.status,
+            "preset": r.tags.get(tag.PRESET, ""),
+            "started": time.strftime("%Y-%m-%d %H:%M", time.localtime(r.start_time / 1000)),
+            **{k: r.metrics[k] for k in RUN_LIST_METRICS if k in r.metrics},
+        }
+        for r in records
+    ]
+    if as_json:
+        typer.echo(json.dumps(rows))
+        return
+    from rich.table import Table
+
+    from mbrl_cli.console import stderr
+
+    table = Table(title=f"{len(rows)} most recent runs", title_justify="left")
+    for column in ("id", "name", "status", "preset", "started"):
+        table.add_column(column, no_wrap=column in ("id", "started"))
+    for header in ("final return", "steps to target", "wall s"):
+        table.add_column(header, justify="right")
+    for row in rows:
+        shown = [f"{row[k]:.4g}" if k in row else "-" for k in RUN_LIST_METRICS]
+        table.add_row(row["run_id"][:12], row["name"], row["status"], row["preset"],
+                      row["started"], *shown)  # fmt: skip
+    stderr.print(table)
+
+
+RUN_LIST_METRICS = ("final/eval_return_mean", "real_steps_to_target", "time/wall_s")
 
 
 @app.command()

@@ -64,3 +64,17 @@ def test_compare_takes_the_short_ids_tables_print(cli, collected, tmp_path) -> N
     result = cli("compare", short, "--out", str(tmp_path / "cmp"))
     assert result.exit_code == 0, result.output
     assert (tmp_path / "cmp" / "compare.csv").is_file()
+
+
+def test_mbrl_runs_lists_the_newest_top_level_runs(cli, collected) -> None:
+    result = cli("runs", "--limit", "3", "--json")
+    assert result.exit_code == 0, result.output
+    rows = json.loads(result.stdout)
+    assert 1 <= len(rows) <= 3
+    assert rows == sorted(rows, key=lambda r: r["started"], reverse=True)
+    assert all(r["kind"] in ("pipeline", "stage", "sweep") for r in rows)
+    assert collected["run_id"] in [r["run_id"] for r in json.loads(cli("runs", "--json").stdout)]
+    table = cli("runs", "--limit", "1")
+    assert table.exit_code == 0 and "most recent runs" in table.stderr
+    unknown = cli("runs", "--experiment", "no-such-experiment")
+    assert unknown.exit_code == 2 and "no experiment 'no-such-experiment'" in unknown.output

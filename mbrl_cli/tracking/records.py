@@ -18,6 +18,7 @@ class RunRecord:
     params: Mapping[str, str] = field(default_factory=dict)
     metrics: Mapping[str, float] = field(default_factory=dict)  # the last value of each
     tags: Mapping[str, str] = field(default_factory=dict)
+    start_time: int = 0  # ms since the epoch
 
     @property
     def parent_id(self) -> str | None:
@@ -57,4 +58,5 @@ def run_record(run) -> RunRecord:
         params=dict(data.params),
         metrics=dict(data.metrics),
         tags=dict(data.tags),
+        start_time=int(info.start_time or 0),
     )

@@ -450,6 +450,22 @@ class TrackingStore:
         )
         return hits[0] if hits else None
 
+    def recent_runs(self, experiment: str | None = None, limit: int = 20) -> list[RunRecord]:
+        """The newest top-level runs (pipelines, stages run alone, sweeps), newest first."""
+        if experiment is not None:
+            found = self.client.get_experiment_by_name(experiment)
+            if found is None:
+                raise UserError(f"--experiment: no experiment '{experiment}' in {self.uri}")
+            ids = [found.experiment_id]
+        else:
+            ids = [e.experiment_id for e in self.client.search_experiments()]
+        if not ids:
+            return []
+        runs = self.client.search_runs(ids, "", max_results=max(limit * 10, 200),
+                                       order_by=["attributes.start_time DESC"])  # fmt: skip
+        records = [run_record(run) for run in runs]
+        return [r for r in records if r.parent_id is None and r.kind is not None][:limit]
+
     def sweep_runs(self, sweep_id: str, experiment_id: str) -> list[RunRecord]:
         """The sweep's own run and every trial run tagged with its id."""
         return self._search(f"tags.`{tag.SWEEP_ID}` = '{sweep_id}'", [experiment_id])
