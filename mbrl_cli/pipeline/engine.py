@@ -266,7 +266,7 @@ class Runner:
                 f"the last one loadable: {previous.name if previous else 'none'}"
             ) from exc
         self._last_checkpoint_steps = self.state.env_steps
-        runs[0].set_tags(
+        self.runs.opened_root.set_tags(
             {tag.LAST_CHECKPOINT: f"{folder.name} at {self.state.env_steps} env steps"}
         )
 
@@ -314,7 +314,7 @@ class Runner:
         }
         if last.success_rate is not None:
             final["final/eval_success_rate"] = last.success_rate
-        root = self.runs.all()[0]
+        root = self.runs.opened_root
         if self.config.has_target:
             reached = self._first_reach()
             root.set_tags({tag.TARGET_REACHED: str(reached is not None).lower()})
@@ -357,7 +357,7 @@ class Runner:
     def _guarded(self, body: Callable[[], None]) -> RunResult:
         """Runs `body`, then logs the artifacts; every run ends FINISHED, FAILED (with the
         error on the stage that raised it) or KILLED, exactly once."""
-        root = self.runs.all()[0]
+        root = self.runs.opened_root
         try:
             body()
             with self.budget.spend("checkpoint"):  # the final artifacts

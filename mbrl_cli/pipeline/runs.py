@@ -50,6 +50,12 @@ class RunBook:
             )
         return self.stages[stage]
 
+    @property
+    def opened_root(self) -> RunLog:
+        """The pipeline's run (or the stage's, alone), once it is open."""
+        assert self.root is not None
+        return self.root
+
     def all(self) -> list[RunLog]:
         """The pipeline's run first, then each stage's (one run when a stage runs alone)."""
         assert self.root is not None
