@@ -145,6 +145,7 @@ def preset_job(preset: str, seed: int, overrides: list[str], uri: str, metric: s
             "final": parent.get("final/eval_return_mean"),
             "wall_s": wall,
             "plan_ms_per_action": statistics.median(planning) if planning else None,
+            "time": {k: v for k, v in parent.items() if k.startswith("time/")},
         }
 
     return Job(seed, command, read)
@@ -201,6 +202,24 @@ def run_sac(env_id: str, seed: int, total_steps: int, target: float, success: bo
     return {"seed": seed, "history": history, "wall_s": time.perf_counter() - started}
 
 
+def _machine() -> dict:
+    """Where the figures were measured: wall times only compare on the same machine."""
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
+    ).stdout.strip()
+    cpu = next(
+        (line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+         if line.startswith("model name")),
+        "unknown",
+    ) if Path("/proc/cpuinfo").exists() else "unknown"  # fmt: skip
+    return {
+        "cpu": cpu,
+        "cores": len(os.sched_getaffinity(0)),
+        "commit": commit or None,
+        "date": time.strftime("%Y-%m-%d"),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset")
@@ -218,6 +237,7 @@ def main() -> None:
         default=1,
         help="runs at a time, each pinned to its share of the cores (1: one after another)",
     )
+    parser.add_argument("--out", type=Path, help="also write the JSON to this file")
     parser.add_argument("--sac-run", help=argparse.SUPPRESS)  # internal: one SAC run
     args = parser.parse_args()
     if args.sac_run:
@@ -255,6 +275,7 @@ def main() -> None:
         "runs": runs,
         "wall_s": time.perf_counter() - started,
         "jobs": args.jobs,
+        "machine": _machine(),
     }
     if args.vs_sac:
         sac_steps = [steps_to_target(r.get("history", []), target) for r in sac]
@@ -268,7 +289,11 @@ def main() -> None:
         result["sac_over_mbrl"] = sac_median / median if both else None
         if sac_median is None and median is not None:  # SAC's median seed ran out of steps
             result["sac_over_mbrl_at_least"] = args.sac_steps / median
-    print(json.dumps(result, indent=2, default=str))
+    text = json.dumps(result, indent=2, default=str)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+    print(text)
 
 
 if __name__ == "__main__":
