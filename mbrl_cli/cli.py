@@ -390,18 +390,27 @@ def sweep(
 @app.command()
 def compare(
     ids: Annotated[list[str], typer.Argument(help="Run ids and/or sweep ids.")],
-    out: Annotated[Path, typer.Option(help="Folder for compare.csv and compare.png.")] = Path(
-        "runs/compare"
-    ),
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            help="Folder for compare.csv and compare.png (default: a folder of its own under "
+            "runs/compare/, named from the runs compared)."
+        ),
+    ] = None,
     tracking_uri: TrackingUriOpt = None,
+    as_json: JsonOpt = False,
 ) -> None:
     """Summarize runs or sweeps side by side, grouped by the config keys that differ.
 
-    The same per-cell table as a sweep's, plus compare.csv and compare.png in --out."""
+    The same per-cell table as a sweep's, plus compare.csv and compare.png.
+    Example: `mbrl compare 1b7f52 --json`."""
     from mbrl_cli.sweep.compare import compare_runs
 
-    paths = _with_store(tracking_uri, lambda store: compare_runs(store, ids, out))
-    for path in paths:
+    found = _with_store(tracking_uri, lambda store: compare_runs(store, ids, out))
+    if as_json:
+        typer.echo(json.dumps(found.as_dict(), allow_nan=False))
+        return
+    for path in found.files:
         typer.echo(str(path))
 
 

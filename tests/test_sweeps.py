@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -78,6 +79,23 @@ def test_local_sweep_records_a_parent_four_children_and_a_summary(
     assert (tmp_path / "cmp" / "compare.png").is_file()
     rows = list(csv.DictReader((tmp_path / "cmp" / "compare.csv").read_text().splitlines()))
     assert len(rows) == 4 and set(rows[0]) >= {"plan.horizon", "plan.method"}
+
+    # --json: the same cells on stdout; without --out, a folder per comparison
+    with contextlib.chdir(tmp_path):
+        as_json = cli("compare", summary["run_id"][:8], "--json")
+        two_trials = cli("compare", *_child_ids(client, summary)[:2])
+    assert as_json.exit_code == 0 and two_trials.exit_code == 0, as_json.stderr
+
+    found = json.loads(as_json.stdout)
+    assert len(found["runs"]) == 4 and found["differing_keys"] == ["plan.horizon", "plan.method"]
+    assert [c["finished"] for c in found["cells"]] == [1, 1, 1, 1]
+    folders = {Path(f).parent.name for f in found["files"]}
+    assert folders == {summary["run_id"][:8]}
+    assert len(list((tmp_path / "runs" / "compare").iterdir())) == 2  # nothing overwritten
+
+
+def _child_ids(client, summary: dict) -> list[str]:
+    return [c.info.run_id for c in _sweep_children(client, summary["run_id"])]
 
 
 def test_failed_trials_are_recorded_and_counted_in_the_exit_status(cli, client) -> None:

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
+import math
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from mbrl_cli.errors import UserError
 from mbrl_cli.sweep import summary
@@ -51,7 +55,43 @@ def differences_table(runs: list[RunRecord], keys: list[str]) -> None:
     stderr.print(table)
 
 
-def compare_runs(store: TrackingStore, ids: list[str], out: Path) -> list[Path]:
+@dataclass(frozen=True)
+class Comparison:
+    """What `mbrl compare` found: the runs, the keys they differ in, one row per cell."""
+
+    run_ids: list[str]
+    keys: list[str]
+    cells: list[dict[str, Any]]
+    files: list[Path]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "runs": self.run_ids,
+            "differing_keys": self.keys,
+            "cells": [{k: _finite_or_none(v) for k, v in c.items()} for c in self.cells],
+            "files": [str(f) for f in self.files],
+        }
+
+
+def _finite_or_none(value: Any) -> Any:
+    """Strict JSON has no NaN: a cell with no finished value says null."""
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def default_folder(root: Path, compared: list[str]) -> Path:
+    """One folder per comparison, named from the run and sweep ids compared, so a second
+    comparison does not overwrite the first: their short ids, or a digest of many."""
+    ids = sorted(set(compared))
+    if len(ids) <= 4:
+        return root / "+".join(i[:8] for i in ids)
+    digest = hashlib.sha256(",".join(ids).encode()).hexdigest()[:8]
+    return root / f"{len(ids)}-runs-{digest}"
+
+
+def compare_runs(
+    store: TrackingStore, ids: list[str], out: Path | None, root: Path = Path("runs/compare")
+) -> Comparison:
+    """`out` None: a folder of its own under `root` (see `default_folder`)."""
     runs = expand(store, ids)
     keys = differing_keys(runs)
     differences_table(runs, keys)
@@ -64,6 +104,9 @@ def compare_runs(store: TrackingStore, ids: list[str], out: Path) -> list[Path]:
     cells = summary.summarize(results)
     title = f"compare {len(runs)} runs"
     summary.print_table(title, cells)
+    if out is None:
+        out = default_folder(root, [store.get_run(i).run_id for i in ids])
     out.mkdir(parents=True, exist_ok=True)
-    return [summary.write_csv(cells, out / "compare.csv"),
-            summary.plot(cells, out / "compare.png", title)]  # fmt: skip
+    files = [summary.write_csv(cells, out / "compare.csv"),
+             summary.plot(cells, out / "compare.png", title)]  # fmt: skip
+    return Comparison([r.run_id for r in runs], keys, summary.summary_rows(cells), files)
