@@ -21,7 +21,7 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
-stderr = Console(stderr=True)
+stderr = Console(stderr=True, emoji=False)  # ":x" in an env id or path is text
 
 
 class _Rate(ProgressColumn):

@@ -7,7 +7,7 @@ mutated after validation; values derived from the env come back from the env fac
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -19,7 +19,16 @@ class Section(BaseModel):
 
 
 class EnvConfig(Section):
-    id: str = Field("Pendulum-v1", description="Gymnasium or gymnasium-robotics task id.")
+    id: str = Field(
+        "Pendulum-v1",
+        description="The task: a registered id (Pendulum-v1, FetchReach-v4, "
+        "dm_control/cartpole-swingup-v0), gymnasium's import form 'my_pkg:Arm-v0', or an "
+        "entry point 'my_pkg.envs:ArmEnv' (a class or function returning a gymnasium Env).",
+    )
+    kwargs: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Keyword arguments for the task's constructor (env.kwargs.size=3).",
+    )
     obs: Literal["state", "pixels"] = Field(
         "state", description="state: the task's vector; pixels: 64x64x3 uint8 MuJoCo frames."
     )

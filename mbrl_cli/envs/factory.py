@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import functools
 import math
+import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -18,7 +20,7 @@ import numpy as np
 
 from mbrl_cli.config.schema import EnvConfig
 from mbrl_cli.envs.gl import INSTALL_HINT, configure_default_backend
-from mbrl_cli.errors import UserError
+from mbrl_cli.errors import UserError, cause
 
 configure_default_backend()
 
@@ -46,33 +48,95 @@ class EnvSpec:
         return self.obs_kind == "pixels"
 
 
-def _gym_make(cfg: EnvConfig, render_mode: str | None, size: int | None) -> Any:
+DEFAULT_EPISODE_STEPS = 1000  # a task that states no time limit is cut here (dm_control's own)
+DMC_PREFIX = "dm_control/"
+
+
+def _import_user_module(module_name: str, env_id: str) -> Any:
+    """The module a user's `env.id` names, found from the current directory as well (as a
+    web server finds its app), so `mbrl run ... env.id=my_envs:Arm` works in a project."""
+    import importlib
+
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.insert(0, os.getcwd())
+    try:
+        return importlib.import_module(module_name)
+    except Exception as exc:  # a user's module may fail to import in any way
+        raise UserError(f"env.id={env_id}: cannot import '{module_name}' ({cause(exc)})") from None
+
+
+def registered_id(env_id: str) -> str:
+    """The gymnasium registry id for `env.id`, importing or registering what it names:
+    a registered id (gymnasium-robotics' and, through shimmy, dm_control's on demand),
+    gymnasium's import form `my_pkg:Arm-v0` (the module registers Arm-v0), or an entry
+    point `my_pkg.envs:ArmEnv` (a class or function that returns a gymnasium Env)."""
     import gymnasium as gym
 
-    if cfg.id not in gym.registry:
+    if env_id in gym.registry:
+        return env_id
+    if ":" in env_id:
+        module_name, _, name = env_id.partition(":")
+        module = _import_user_module(module_name, env_id)
+        if name in gym.registry:
+            return name
+        target = getattr(module, name, None)
+        if not callable(target):
+            raise UserError(
+                f"env.id={env_id}: '{module_name}' neither registers an env '{name}' nor "
+                f"has a class or function '{name}'"
+            )
+        user_id = f"user/{module_name}.{name}"
+        if user_id not in gym.registry:
+            gym.register(id=user_id, entry_point=target)
+        return user_id
+    if env_id.startswith(DMC_PREFIX):
+        try:
+            import shimmy
+        except ImportError as exc:
+            raise UserError(
+                f"env.id={env_id}: dm_control tasks need shimmy and dm_control "
+                f"(pip install -e '.[dmc]'; {cause(exc)})"
+            ) from None
+        gym.register_envs(shimmy)
+    else:
         import gymnasium_robotics
 
         gym.register_envs(gymnasium_robotics)
-    if cfg.id not in gym.registry:
-        raise UserError(f"env.id: unknown environment '{cfg.id}'")
-    kwargs: dict[str, Any] = {}
+    if env_id not in gym.registry:
+        raise UserError(f"env.id: unknown environment '{env_id}'")
+    return env_id
+
+
+def _gym_make(cfg: EnvConfig, render_mode: str | None, size: int | None) -> Any:
+    import gymnasium as gym
+
+    gym_id = registered_id(cfg.id)
+    kwargs: dict[str, Any] = dict(cfg.kwargs)
     if cfg.max_episode_steps is not None:
         kwargs["max_episode_steps"] = cfg.max_episode_steps
     if render_mode is not None:
         kwargs["render_mode"] = render_mode
     if size is not None:
-        kwargs.update(width=size, height=size)
+        if cfg.id.startswith(DMC_PREFIX):  # shimmy passes these on to dm_control's renderer
+            kwargs["render_kwargs"] = {"width": size, "height": size}
+        else:
+            kwargs.update(width=size, height=size)
     try:
-        return gym.make(cfg.id, **kwargs)
+        env = gym.make(gym_id, **kwargs)
     except TypeError as exc:
         if size is not None:
             raise UserError(
-                f"env.obs=pixels needs a MuJoCo task; '{cfg.id}' cannot render {size}x{size} "
-                f"frames ({exc})"
+                f"env.obs=pixels needs a task that renders frames of a given size; '{cfg.id}' "
+                f"cannot render {size}x{size} frames ({exc})"
             ) from None
+        raise UserError(f"env.id={cfg.id}: cannot construct the task ({cause(exc)})") from None
+    except UserError:
         raise
-    except gym.error.Error as exc:
-        raise UserError(f"env.id: cannot make '{cfg.id}': {exc}") from None
+    except Exception as exc:  # a user's constructor may fail in any way
+        raise UserError(f"env.id={cfg.id}: cannot construct the task ({cause(exc)})") from None
+    if env.spec is None or env.spec.max_episode_steps is None:
+        env = gym.wrappers.TimeLimit(env, DEFAULT_EPISODE_STEPS)
+    return env
 
 
 class MbrlEnv:
@@ -90,6 +154,7 @@ class MbrlEnv:
         self._env = _gym_make(cfg, "rgb_array" if wants_frames else None, size)
         space = self._env.observation_space
         self._goal_keys = hasattr(space, "spaces") and "desired_goal" in space.spaces
+        self._obs_keys = list(space.spaces) if hasattr(space, "spaces") else []
         self._low = np.asarray(self._env.action_space.low, dtype=np.float64)
         self._high = np.asarray(self._env.action_space.high, dtype=np.float64)
         self._pixels = pixels
@@ -102,6 +167,9 @@ class MbrlEnv:
             goal = np.asarray(raw_obs["desired_goal"], dtype=np.float32)
             state = np.concatenate([np.asarray(raw_obs["observation"], np.float32), goal])
             return state, goal
+        if isinstance(raw_obs, dict):  # e.g. dm_control's named parts: one vector, fixed order
+            parts = [np.asarray(raw_obs[k], np.float32).reshape(-1) for k in self._obs_keys]
+            return np.concatenate(parts), None
         return np.asarray(raw_obs, dtype=np.float32).reshape(-1), None
 
     def _frame(self) -> np.ndarray:
@@ -169,7 +237,7 @@ class MbrlEnv:
     def describe(self) -> EnvSpec:
         obs, info = self.reset(seed=0)
         raw_limit = self._env.spec.max_episode_steps if self._env.spec else None
-        raw_limit = raw_limit or 1000
+        raw_limit = raw_limit or DEFAULT_EPISODE_STEPS
         return EnvSpec(
             env_id=self.cfg.id,
             obs_kind=self.cfg.obs,
@@ -196,10 +264,15 @@ def make_env(cfg: EnvConfig, *, render_video: bool = False) -> MbrlEnv:
     return MbrlEnv(cfg, render_video=render_video)
 
 
-@functools.lru_cache(maxsize=4)
 def goal_reward_function(cfg: EnvConfig) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """`MbrlEnv.goal_reward` of one task, its env built once per process (fits call it often)."""
-    return make_env(cfg).goal_reward
+    return _goal_reward_of(cfg.model_dump_json())
+
+
+@functools.lru_cache(maxsize=4)
+def _goal_reward_of(cfg_json: str) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    # keyed by the JSON: env.kwargs is a dict, so the config itself cannot be hashed
+    return make_env(EnvConfig.model_validate_json(cfg_json)).goal_reward
 
 
 def describe_env(cfg: EnvConfig) -> EnvSpec:
