@@ -20,18 +20,40 @@ import typer
 from mbrl_cli import __version__
 from mbrl_cli.errors import UserError
 
+
+def _flag_shows_no_type(self: typer.core.TyperOption, ctx: Any) -> str | None:
+    """Typer shows a `<bool>` placeholder after every flag (`--json <bool>`), which reads as
+    if the flag took a value; flags show no type, every other option its own."""
+    return None if self.is_flag else _option_type(self, ctx)
+
+
+_option_type = typer.core.TyperOption.display_type_rich
+typer.core.TyperOption.display_type_rich = _flag_shows_no_type  # type: ignore[method-assign]
+
 app = typer.Typer(
     name="mbrl",
     help="Learn a world model of a robot task, then act inside it; every run tracked in MLflow.",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,  # mbrl --install-completion [bash|zsh|fish]
     pretty_exceptions_enable=False,
 )
 config_app = typer.Typer(help="Inspect configs.", no_args_is_help=True)
 app.add_typer(config_app, name="config")
 
+
+def _complete_preset(incomplete: str) -> list[str]:
+    """Shell completion of PRESET: the bundled presets' names (YAML paths complete as files)."""
+    from mbrl_cli.config import list_presets
+
+    return [p.name for p in list_presets() if p.name.startswith(incomplete)]
+
+
 PresetArg = Annotated[
-    str, typer.Argument(help="A preset name (see `mbrl presets`) or a YAML file.")
+    str,
+    typer.Argument(
+        help="A preset name (see `mbrl presets`) or a YAML file.",
+        autocompletion=_complete_preset,
+    ),
 ]
 OverridesArg = Annotated[
     list[str] | None, typer.Argument(help="Overrides: dotted.key=value, the value parsed as YAML.")
@@ -156,13 +178,14 @@ def _execute(
     reuse: bool | None = None,
     parent_run: str | None = None,
     tags: list[str] | None = None,
+    dry_run: bool = False,
 ) -> None:
     """Validate everything that can be wrong with the input, then open the runs."""
     from mbrl_cli.config import resolve_config
     from mbrl_cli.pipeline import launch
 
-    def body(store: Any) -> Any:
-        plan = launch.Launch(
+    def make_launch() -> launch.Launch:
+        return launch.Launch(
             config=resolve_config(preset, overrides or []),
             preset=Path(preset).stem,
             stage=stage,
@@ -173,16 +196,21 @@ def _execute(
             parent_run_id=parent_run,
             tags=_parse_tags(tags),
         )
-        return launch.run(plan, store)
 
-    _report(_with_store(tracking_uri, body), as_json)
+    if dry_run:  # no store is opened: nothing can be recorded
+        typer.echo(_guard_errors(lambda: launch.dry_run(make_launch())))
+        return
+    _report(_with_store(tracking_uri, lambda store: launch.run(make_launch(), store)), as_json)
 
 
 @app.command()
 def run(
     preset: Annotated[
         str | None,
-        typer.Argument(help="A preset name (see `mbrl presets`) or a YAML file."),
+        typer.Argument(
+            help="A preset name (see `mbrl presets`) or a YAML file.",
+            autocompletion=_complete_preset,
+        ),
     ] = None,
     overrides: OverridesArg = None,
     resume: Annotated[
@@ -194,13 +222,27 @@ def run(
     experiment: ExperimentOpt = None,
     run_name: RunNameOpt = None,
     as_json: JsonOpt = False,
+    dry_run: Annotated[
+        bool,
+        typer.Option(
+            "--dry-run",
+            help="Check everything, print the pipeline's steps, the task and the resolved "
+            "config, and stop: no run is opened.",
+        ),
+    ] = False,
+    tag: Annotated[
+        list[str] | None,
+        typer.Option(help="An MLflow tag KEY=VALUE on the pipeline run (repeatable)."),
+    ] = None,
     parent_run: Annotated[str | None, typer.Option(hidden=True)] = None,
-    tag: Annotated[list[str] | None, typer.Option(hidden=True)] = None,
 ) -> None:
-    """Run a preset's pipeline: a parent MLflow run with one nested run per stage."""
+    """Run a preset's pipeline: a parent MLflow run with one nested run per stage.
+
+    Example: `mbrl run pendulum-tdmpc plan.horizon=5 seed=1 --tag team=arm`."""
     if resume is not None:
-        if preset is not None or overrides:
-            _fail("--resume takes its config from the run: give no preset or overrides", 2)
+        if preset is not None or overrides or dry_run:
+            _fail("--resume takes its config from the run: give no preset, overrides or "
+                  "--dry-run", 2)  # fmt: skip
         from mbrl_cli.pipeline import launch
 
         _report(_with_store(tracking_uri, lambda store: launch.resume(store, resume)), as_json)
@@ -210,6 +252,7 @@ def run(
     _execute(
         preset, overrides, stage=None, tracking_uri=tracking_uri, experiment=experiment,
         run_name=run_name, as_json=as_json, reuse=reuse, parent_run=parent_run, tags=tag,
+        dry_run=dry_run,
     )  # fmt: skip
 
 
@@ -365,13 +408,25 @@ def sweep(
     tracking_uri: TrackingUriOpt = None,
     experiment: ExperimentOpt = None,
     as_json: JsonOpt = False,
+    dry_run: Annotated[
+        bool,
+        typer.Option(
+            "--dry-run", help="List the grid's trials (each config checked) and stop: no run."
+        ),
+    ] = False,
 ) -> None:
     """Run a grid of overrides as child runs of one sweep run, then summarize each cell.
 
     Per cell: mean and bootstrap 95% interval over seeds; summary.csv and summary.png go on
     the sweep run. Exit status: 0 when every trial finished, else the number that did not
-    (at most 100). Offline pipelines reuse stages across trials by default."""
-    from mbrl_cli.sweep.orchestrate import Sweep
+    (at most 100). Offline pipelines reuse stages across trials by default.
+    Example: `mbrl sweep pendulum-offline plan.horizon=3,10 plan.use_value=true,false seed=0,1`."""
+    from mbrl_cli.sweep.orchestrate import Sweep, SweepPlan
+
+    if dry_run:
+        plan = _guard_errors(lambda: SweepPlan.make(preset, grid, workers=workers, reuse=reuse))
+        typer.echo(plan.describe())
+        return
 
     def body(store: Any) -> Any:
         return Sweep(preset, grid, store, executor=executor, workers=workers,

@@ -71,8 +71,10 @@ def check_render() -> Check:
 def check_robotics() -> Check:
     try:
         import gymnasium as gym
-        import gymnasium_robotics
 
+        from mbrl_cli.envs.factory import import_robotics
+
+        gymnasium_robotics = import_robotics()
         gym.register_envs(gymnasium_robotics)
         env = gym.make("FetchReach-v4")
         env.reset(seed=0)

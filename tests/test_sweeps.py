@@ -72,6 +72,8 @@ def test_local_sweep_records_a_parent_four_children_and_a_summary(
     assert summary["trials"] == 4 and summary["failed"] == 0
     _check_sweep(client, summary["run_id"], tracking_uri)
     assert "95% CI" in result.stderr
+    names = {c.info.run_name for c in _sweep_children(client, summary["run_id"])}
+    assert names == {f"horizon={h} method={m}" for h in (2, 3) for m in ("mppi", "cem")}
 
     compared = cli("compare", summary["run_id"], "--out", str(tmp_path / "cmp"))
     assert compared.exit_code == 0, compared.stderr

@@ -65,6 +65,17 @@ def _import_user_module(module_name: str, env_id: str) -> Any:
         raise UserError(f"env.id={env_id}: cannot import '{module_name}' ({cause(exc)})") from None
 
 
+def import_robotics() -> Any:
+    """gymnasium_robotics, without the notice it prints on import about Adroit tasks'
+    rewards (tasks mbrl never builds): a stray stderr line on every run misleads."""
+    import contextlib
+    import io
+
+    with contextlib.redirect_stderr(io.StringIO()):
+        import gymnasium_robotics
+    return gymnasium_robotics
+
+
 def registered_id(env_id: str) -> str:
     """The gymnasium registry id for `env.id`, importing or registering what it names:
     a registered id (gymnasium-robotics' and, through shimmy, dm_control's on demand),
@@ -99,9 +110,7 @@ def registered_id(env_id: str) -> str:
             ) from None
         gym.register_envs(shimmy)
     else:
-        import gymnasium_robotics
-
-        gym.register_envs(gymnasium_robotics)
+        gym.register_envs(import_robotics())
     if env_id not in gym.registry:
         raise UserError(f"env.id: unknown environment '{env_id}'")
     return env_id

@@ -17,6 +17,7 @@ from mbrl_cli.tracking import tags as tag
 
 if TYPE_CHECKING:
     from mbrl_cli.envs import EnvSpec
+    from mbrl_cli.pipeline.spec import Pipeline
 
 # Which artifact each learned policy acts from, and which stage makes it.
 NEEDS = {"planner": "model", "actor": "actor"}
@@ -118,24 +119,19 @@ def _note_undigested(paths: dict[str, Path]) -> None:
             )
 
 
-def build_runner(launch: Launch, store: TrackingStore):
-    """Checks everything that can be wrong before a run opens, then builds the Runner."""
+def _check_config(launch: Launch, given: Iterable[str]) -> tuple[Pipeline | None, EnvSpec]:
+    """The checks that need no store: the model kind, rendering, the pipeline, what acts,
+    the task itself (built once), goal relabeling."""
     from mbrl_cli.data.relabel import check_goal_relabel
-    from mbrl_cli.device import resolve_device
     from mbrl_cli.envs import describe_env
     from mbrl_cli.envs.gl import INSTALL_HINT, configure_rendering_backend
-    from mbrl_cli.pipeline.artifacts import load_artifact
-    from mbrl_cli.pipeline.cache import input_digest
-    from mbrl_cli.pipeline.engine import Runner
     from mbrl_cli.pipeline.spec import load_pipeline
-    from mbrl_cli.threads import configure_threads
 
     config = launch.config
     check_model_kind(config)
     if config.env.obs == "pixels" and configure_rendering_backend() is None:
         raise UserError(INSTALL_HINT)
     pipeline = load_pipeline(config.pipeline) if launch.stage is None else None
-    given = {k: store.resolve_uri(v) for k, v in _given_inputs(config, launch.inputs).items()}
     check_acting(config, pipeline.stage_names() if pipeline else [launch.stage], given)
     spec = describe_env(config.env)
     check_goal_relabel(
@@ -144,6 +140,41 @@ def build_runner(launch: Launch, store: TrackingStore):
         pixels=spec.is_pixels,
         repeat=config.env.action_repeat,
     )
+    return pipeline, spec
+
+
+def dry_run(launch: Launch) -> str:
+    """What `mbrl run --dry-run` shows after every check a real run makes before opening a
+    run (inputs are named, not fetched): the steps, the task, the resolved config."""
+    from mbrl_cli.config.resolve import config_yaml
+
+    given = _given_inputs(launch.config, launch.inputs)
+    pipeline, spec = _check_config(launch, given)
+    steps = pipeline.describe() if pipeline is not None else f"the stage {launch.stage} alone"
+    shape = "x".join(str(n) for n in spec.obs_shape)
+    lines = [
+        f"# {launch.preset}: {steps}",
+        f"# task: {spec.env_id}, {spec.obs_kind} observations {shape}, {spec.action_dim} "
+        f"action dims, episodes of {spec.max_episode_steps} steps"
+        + (f" (each action {spec.action_repeat} raw steps)" if spec.action_repeat > 1 else ""),
+        *(f"# input {name}: {uri}" for name, uri in given.items()),
+        "# dry run: nothing was run and no MLflow run was opened",
+        config_yaml(launch.config).rstrip(),
+    ]
+    return "\n".join(lines)
+
+
+def build_runner(launch: Launch, store: TrackingStore):
+    """Checks everything that can be wrong before a run opens, then builds the Runner."""
+    from mbrl_cli.device import resolve_device
+    from mbrl_cli.pipeline.artifacts import load_artifact
+    from mbrl_cli.pipeline.cache import input_digest
+    from mbrl_cli.pipeline.engine import Runner
+    from mbrl_cli.threads import configure_threads
+
+    config = launch.config
+    given = {k: store.resolve_uri(v) for k, v in _given_inputs(config, launch.inputs).items()}
+    pipeline, spec = _check_config(launch, given)
     device = resolve_device(config.device)
     configure_threads(launch.threads)
     paths = {name: store.fetch_artifact(uri) for name, uri in given.items()}

@@ -48,6 +48,21 @@ class Pipeline:
             for inner in (step.steps if isinstance(step, LoopBlock) else (step,))
         )
 
+    def describe(self) -> str:
+        """One line: `collect -> loop [fit-model -> collect -> evaluate] -> evaluate(final)`."""
+
+        def step_text(step: StageStep) -> str:
+            args = ",".join(f"{k}={v}" for k, v in step.args.items())
+            return f"{step.stage}({args})" if args else step.stage
+
+        parts = [
+            f"loop until loop.env_steps [{' -> '.join(step_text(s) for s in step.steps)}]"
+            if isinstance(step, LoopBlock)
+            else step_text(step)
+            for step in self.steps
+        ]
+        return " -> ".join(parts)
+
     def stage_names(self) -> list[str]:
         names: list[str] = []
         for step in self.steps:

@@ -61,6 +61,15 @@ class Cell:
         return json.dumps(self.group, sort_keys=True)
 
     @property
+    def name(self) -> str:
+        """The trial's run name, from its settings: `horizon=5 use_value=true seed=1` (each
+        key by its last part, unless two keys share it)."""
+        keys = [key for key, _ in self.values]
+        last = [key.rsplit(".", 1)[-1] for key in keys]
+        shown = last if len(set(last)) == len(last) else keys
+        return " ".join(f"{k}={v}" for k, (_, v) in zip(shown, self.values, strict=True))
+
+    @property
     def seed(self) -> str | None:
         return dict(self.values).get(SEED_KEY)
 

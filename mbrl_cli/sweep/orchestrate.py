@@ -13,11 +13,12 @@ from pathlib import Path
 
 from mbrl_cli.config import resolve_config
 from mbrl_cli.config.resolve import parse_override
+from mbrl_cli.config.schema import RunConfig
 from mbrl_cli.errors import UserError
 from mbrl_cli.pipeline.spec import LoopBlock, load_pipeline
 from mbrl_cli.sweep import summary
 from mbrl_cli.sweep.executors import Trial, TrialOutcome, make_executor
-from mbrl_cli.sweep.grid import Cell, cells, parse_grid
+from mbrl_cli.sweep.grid import Axis, Cell, cells, parse_grid
 from mbrl_cli.threads import usable_cores
 from mbrl_cli.tracking import RunLog, RunRecord, TrackingStore
 from mbrl_cli.tracking import tags as tag
@@ -43,6 +44,72 @@ def _absolute_uri(uri: str) -> str:
     return uri
 
 
+@dataclass(frozen=True)
+class SweepPlan:
+    """A sweep before it runs: its fixed overrides, its cells, how many run at once. Every
+    trial's config is validated here, so `--dry-run` reports what a real sweep would."""
+
+    preset: str
+    fixed: list[str]
+    axes: list[Axis]  # the swept keys, each with two or more values
+    base: RunConfig
+    cells: list[Cell]
+    reuse: bool
+    workers: int
+    threads: int
+
+    @classmethod
+    def make(
+        cls,
+        preset: str,
+        words: list[str],
+        *,
+        workers: int | None = None,
+        reuse: bool | None = None,
+        fixed: list[str] | None = None,
+    ) -> SweepPlan:
+        axes = parse_grid(words)
+        for axis in axes:
+            parse_override(f"{axis.key}={axis.values[0]}")
+        # a word with one value is a fixed override of every trial, not a grid axis
+        fixed = [
+            *(fixed or []),
+            *(f"{a.key}={a.values[0]}" for a in axes if len(a.values) == 1),
+        ]
+        base = resolve_config(preset, fixed)  # the preset must be valid
+        swept = [a for a in axes if len(a.values) > 1]
+        grid = cells(swept)
+        pipeline = load_pipeline(base.pipeline)
+        offline = not any(isinstance(s, LoopBlock) for s in pipeline.steps)
+        cores = usable_cores()
+        at_once = max(1, min(workers or cores, len(grid)))
+        return cls(preset, fixed, swept, base, grid, offline if reuse is None else reuse, at_once,
+                   max(1, cores // at_once))  # fmt: skip
+
+    def invalid(self, cell: Cell) -> str | None:
+        """Why this trial's config is invalid (it is then recorded FAILED), or None."""
+        try:
+            resolve_config(self.preset, [*self.fixed, *cell.overrides])
+        except UserError as exc:
+            return str(exc)
+        return None
+
+    def describe(self) -> str:
+        """What `mbrl sweep --dry-run` prints: one line per trial, then how it would run."""
+        count = f"{len(self.cells)} trial{'s' if len(self.cells) != 1 else ''}"
+        lines = [f"# sweep {Path(self.preset).stem}: {count}"
+                 + (f", fixed: {' '.join(self.fixed)}" if self.fixed else "")]  # fmt: skip
+        for index, cell in enumerate(self.cells):
+            problem = self.invalid(cell)
+            state = f"  # invalid, would be recorded FAILED: {problem}" if problem else ""
+            lines.append(f"{index:>3}  {cell.name or '(no swept keys)'}{state}")
+        lines.append(
+            f"# {self.workers} at a time x {self.threads} torch threads; stage cache "
+            f"{'on' if self.reuse else 'off'}; dry run: no run was opened"
+        )
+        return "\n".join(lines)
+
+
 class Sweep:
     def __init__(
         self,
@@ -57,27 +124,12 @@ class Sweep:
         reuse: bool | None = None,
         fixed: list[str] | None = None,
     ) -> None:
-        self.preset = preset
-        self.words = words
+        self.plan = plan = SweepPlan.make(preset, words, workers=workers, reuse=reuse, fixed=fixed)
+        self.preset, self.words, self.fixed = preset, words, plan.fixed
+        self.base, self.cells, self.reuse = plan.base, plan.cells, plan.reuse
+        self.workers, self.threads = plan.workers, plan.threads
         self.store = store
         self.uri = _absolute_uri(store.uri)
-        axes = parse_grid(words)
-        for axis in axes:
-            parse_override(f"{axis.key}={axis.values[0]}")
-        # a word with one value is a fixed override of every trial, not a grid axis
-        self.fixed = [
-            *(fixed or []),
-            *(f"{a.key}={a.values[0]}" for a in axes if len(a.values) == 1),
-        ]
-        self.axes = [a for a in axes if len(a.values) > 1]
-        self.base = base = resolve_config(preset, self.fixed)  # the preset must be valid
-        self.cells = cells(self.axes)
-        pipeline = load_pipeline(base.pipeline)
-        offline = not any(isinstance(s, LoopBlock) for s in pipeline.steps)
-        self.reuse = offline if reuse is None else reuse
-        cores = usable_cores()
-        self.workers = max(1, min(workers or cores, len(self.cells)))
-        self.threads = max(1, cores // self.workers)
         if (
             executor == "ray"
             and self.uri.startswith("sqlite:")
@@ -121,10 +173,9 @@ class Sweep:
         )
         trials = []
         for index, cell in enumerate(self.cells):
-            try:
-                resolve_config(self.preset, [*self.fixed, *cell.overrides])
-            except UserError as exc:
-                self._record(index, cell, FAILED, str(exc))
+            problem = self.plan.invalid(cell)
+            if problem is not None:
+                self._record(index, cell, FAILED, problem)
                 continue
             trials.append(Trial(index, cell, self._args(index, cell), self.threads))
         stderr.print(
@@ -150,11 +201,15 @@ class Sweep:
         return (
             "run", self.preset, *self.fixed, *cell.overrides, "--json",
             "--tracking-uri", self.uri, "--experiment", self._experiment_name(),
-            "--run-name", f"trial-{index}", "--parent-run", self.parent.run_id,
+            "--run-name", self._trial_name(index, cell), "--parent-run", self.parent.run_id,
             "--tag", f"{tag.SWEEP_ID}={self.parent.run_id}", "--tag", f"{tag.SWEEP_TRIAL}={index}",
             "--tag", f"{tag.SWEEP_CELL}={cell.group_label}",
             "--reuse" if self.reuse else "--force",
         )  # fmt: skip
+
+    @staticmethod
+    def _trial_name(index: int, cell: Cell) -> str:
+        return cell.name or f"trial-{index}"  # a grid of one cell has no settings to show
 
     def _experiment_name(self) -> str:
         return self.store.experiment_name(self.experiment_id)
@@ -185,7 +240,7 @@ class Sweep:
         """A child run for a trial that never opened its own, holding what went wrong."""
         assert self.parent is not None
         run = self.store.start_run(
-            self.experiment_id, f"trial-{index}", parent=self.parent,
+            self.experiment_id, self._trial_name(index, cell), parent=self.parent,
             tags={tag.SWEEP_ID: self.parent.run_id, tag.SWEEP_TRIAL: str(index),
                   tag.SWEEP_CELL: cell.group_label, tag.KIND: tag.PIPELINE,
                   tag.ERROR: message[:4000]},
@@ -213,7 +268,7 @@ class Sweep:
             if i in runs
         ]
         table = summary.summarize(results)
-        grid = " ".join(f"{a.key}={','.join(a.values)}" for a in self.axes)
+        grid = " ".join(f"{a.key}={','.join(a.values)}" for a in self.plan.axes)
         title = f"sweep {self.parent.run_id[:8]} of {Path(self.preset).stem}: {grid}"
         summary.print_table(title, table)
         folder = self.parent.scratch_dir()

@@ -1,0 +1,77 @@
+"""CLI conventions people expect: --dry-run opens no run, shell completion, help without
+type placeholders on flags, sweep trials named from their settings."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.conftest import TINY
+
+
+def _runs_in(client) -> int:
+    experiments = [e.experiment_id for e in client.search_experiments()]
+    return len(client.search_runs(experiments)) if experiments else 0
+
+
+def test_run_dry_run_checks_prints_the_plan_and_opens_no_run(cli, client) -> None:
+    before = _runs_in(client)
+    result = cli("run", "pendulum-tdmpc", "plan.horizon=7", "--dry-run")
+    assert result.exit_code == 0, result.stderr
+    out = result.stdout
+    assert "loop until loop.env_steps [fit-model -> evaluate -> collect]" in out
+    assert "task: Pendulum-v1, state observations 3, 1 action dims, episodes of 200" in out
+    assert "  horizon: 7" in out and "no MLflow run was opened" in out
+    assert _runs_in(client) == before
+    # the checks a real run makes still run: a bad env id is exit 2
+    bad = cli("run", "quickstart", "env.id=NoSuchTask-v0", "--dry-run")
+    assert bad.exit_code == 2 and "env.id" in bad.stderr
+
+
+def test_dry_run_touches_no_store(tmp_path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "mbrl_cli", "run", "quickstart", "--dry-run"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_sweep_dry_run_lists_named_trials_and_the_invalid_ones(cli, client) -> None:
+    before = _runs_in(client)
+    fixed = [w for w in TINY if not w.startswith("plan.horizon=")]
+    result = cli("sweep", "quickstart", *fixed, "plan.horizon=3,0", "seed=0,1", "--dry-run")
+    assert result.exit_code == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert lines[0].startswith("# sweep quickstart: 4 trials")
+    assert "horizon=3 seed=0" in lines[1] and "invalid" not in lines[1]
+    assert "horizon=0 seed=1" in lines[4] and "plan.horizon" in lines[4]
+    assert _runs_in(client) == before
+
+
+def test_help_shows_no_type_after_flags_and_an_example() -> None:
+    from typer.testing import CliRunner
+
+    from mbrl_cli.cli import app
+
+    for command in (["--help"], ["run", "--help"], ["sweep", "--help"], ["compare", "--help"]):
+        text = CliRunner().invoke(app, command, terminal_width=100).output
+        assert "<bool>" not in text, command
+    run_help = CliRunner().invoke(app, ["run", "--help"], terminal_width=100).output
+    assert "--dry-run" in run_help and "--tag" in run_help and "Example:" in run_help
+
+
+def test_shell_completion_offers_commands_and_presets() -> None:
+    mbrl = Path(sys.executable).with_name("mbrl")
+
+    def complete(words: str) -> list[str]:
+        env = dict(os.environ, _MBRL_COMPLETE="complete_bash", COMP_WORDS=words,
+                   COMP_CWORD=str(len(words.split()) - 1))  # fmt: skip
+        done = subprocess.run([str(mbrl)], env=env, capture_output=True, text=True, timeout=120)
+        return done.stdout.split()
+
+    assert complete("mbrl ru") == ["run", "runs"]
+    assert "pendulum-tdmpc" in complete("mbrl run pendulum-")
+    assert all(name.startswith("inv") for name in complete("mbrl sweep inv"))
