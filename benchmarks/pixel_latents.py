@@ -23,8 +23,8 @@ import json
 import numpy as np
 import torch
 
-from mbrl_cli.config import resolve_config
 from mbrl_cli.envs import describe_env, make_env
+from mbrl_cli.envs.derive import resolve_task_config
 from mbrl_cli.models.checkpoint import ModelCheckpoint
 from mbrl_cli.policies import RandomPolicy
 from mbrl_cli.policies.rollout import collect_steps
@@ -53,7 +53,7 @@ def ridge_r2(latents: np.ndarray, targets: np.ndarray, penalty: float = 1e-2) ->
 
 
 def probe(preset: str, overrides: list[str], updates: int, train, test) -> dict:
-    config = resolve_config(preset, [*overrides, f"model.updates={updates}"])
+    config = resolve_task_config(preset, [*overrides, f"model.updates={updates}"])[0]
     spec = describe_env(config.env)
     torch.manual_seed(config.seed)
     checkpoint = ModelCheckpoint.fresh(config.model, spec, CPU)
@@ -86,7 +86,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     chosen = (text.partition("=") for text in args.variant)
     variants = {name: [s for s in settings.split(",") if s] for name, _, settings in chosen}
-    config = resolve_config(args.preset, args.override)
+    config = resolve_task_config(args.preset, args.override)[0]
     spec = describe_env(config.env)
     rng = np.random.default_rng(config.seed)
     with make_env(config.env) as env:

@@ -34,8 +34,8 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 from world_models import matmul_gflops  # this folder, on sys.path when run as a script
 
-from mbrl_cli.config import resolve_config
 from mbrl_cli.envs import make_env
+from mbrl_cli.envs.derive import resolve_task_config
 from mbrl_cli.models import build_model
 from mbrl_cli.policies.latent import PlanningPolicy
 
@@ -73,7 +73,7 @@ def _median_ms(act: Callable[[], object], repeats: int) -> tuple[float, float]:
 
 
 def time_preset(name: str, actions: int, overrides: list[str], side_by_side: int) -> dict:
-    config = resolve_config(name, overrides)
+    config = resolve_task_config(name, overrides)[0]
     with make_env(config.env) as env:
         spec = env.describe()
         obs, info = env.reset(seed=config.seed)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from mbrl_cli.config import resolve_config
+from mbrl_cli.envs.derive import resolve_task_config
 from mbrl_cli.tracking import MetricPoint, TrackingStore
 
 
@@ -246,7 +246,7 @@ def main() -> None:
     if args.preset is None:
         parser.error("the following arguments are required: --preset")
     Path("runs").mkdir(exist_ok=True)
-    config = resolve_config(args.preset, args.override)
+    config = resolve_task_config(args.preset, args.override)[0]
     success = config.env.id.startswith("Fetch")
     metric = "eval/success_rate" if success else "eval/return_mean"
     preset_target = config.target_success if success else config.target_return

@@ -23,10 +23,10 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from mbrl_cli.actor_critic.checkpoint import ActorCheckpoint
-from mbrl_cli.config import resolve_config
 from mbrl_cli.config.schema import EnvConfig
 from mbrl_cli.data.sequences import SequenceSampler
 from mbrl_cli.envs import describe_env, make_env
+from mbrl_cli.envs.derive import resolve_task_config
 from mbrl_cli.models.checkpoint import ModelCheckpoint
 from mbrl_cli.policies import RandomPolicy
 from mbrl_cli.policies.rollout import collect_steps
@@ -73,7 +73,7 @@ def update_rates(episodes, matmul: float, repeats: int = 20) -> dict[str, dict]:
     """Updates/s of each kind on batches of real Pendulum windows at its preset's sizes."""
     rates = {}
     for kind, preset in UPDATE_PRESETS.items():
-        cfg = resolve_config(preset, [f"model.kind={kind}"])
+        cfg = resolve_task_config(preset, [f"model.kind={kind}"])[0]
         spec = describe_env(cfg.env)
         checkpoint = ModelCheckpoint.fresh(cfg.model, spec, CPU)
         model, trainer = checkpoint.model, checkpoint.trainer
@@ -106,7 +106,7 @@ def update_rates(episodes, matmul: float, repeats: int = 20) -> dict[str, dict]:
 
 def _actor_rate(episodes, matmul: float, repeats: int) -> dict:
     """Actor-critic updates/s in imagination, pendulum-dreamer's actor on its mlp model."""
-    dreamer = resolve_config("pendulum-dreamer")
+    dreamer = resolve_task_config("pendulum-dreamer")[0]
     world = ModelCheckpoint.fresh(dreamer.model, describe_env(dreamer.env), CPU)
     world.model.prepare_fit(episodes)
     sampler = SequenceSampler(episodes, 1, CPU)
@@ -144,7 +144,7 @@ def main() -> None:
     torch.manual_seed(0)
     result: dict = {"threads": args.threads, "matmul_gflops": matmul_gflops()}
 
-    pets = resolve_config("pendulum-diagnostics")
+    pets = resolve_task_config("pendulum-diagnostics")[0]
     spec, episodes = collect(pets.env, 10_000)
     checkpoint = ModelCheckpoint.fresh(pets.model, spec, CPU)
     started = time.perf_counter()
@@ -161,7 +161,7 @@ def main() -> None:
     ][:, 0]
     dream = {}
     for kind, overrides in (("mlp", []), ("tdmpc", ["model.kind=tdmpc"])):
-        cfg = resolve_config("pendulum-diagnostics", overrides).model
+        cfg = resolve_task_config("pendulum-diagnostics", overrides)[0].model
         model = ModelCheckpoint.fresh(cfg, spec, CPU).model.eval()
         with torch.no_grad():
             rate = max(
@@ -181,9 +181,9 @@ def main() -> None:
     result["dream"] = dream
     result["updates"] = update_rates(episodes, result["matmul_gflops"])
 
-    pixel_cfg = resolve_config(
+    pixel_cfg = resolve_task_config(
         "pendulum-diagnostics", ["env.id=InvertedPendulum-v5", "env.obs=pixels", "model.kind=rssm"]
-    )
+    )[0]
     pixel_spec = describe_env(pixel_cfg.env)
     frames = torch.randint(0, 256, (16, 51, 64, 64, 3), dtype=torch.uint8)
     batch = {

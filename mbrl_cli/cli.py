@@ -181,12 +181,15 @@ def _execute(
     dry_run: bool = False,
 ) -> None:
     """Validate everything that can be wrong with the input, then open the runs."""
-    from mbrl_cli.config import resolve_config
+    from mbrl_cli.envs.derive import resolve_task_config
     from mbrl_cli.pipeline import launch
+    from mbrl_cli.tracking import tags as tag_names
 
     def make_launch() -> launch.Launch:
+        config, derived = resolve_task_config(preset, overrides or [])
+        extra = {tag_names.DERIVED: " ".join(d.address for d in derived)} if derived else {}
         return launch.Launch(
-            config=resolve_config(preset, overrides or []),
+            config=config,
             preset=Path(preset).stem,
             stage=stage,
             inputs={k: v for k, v in (inputs or {}).items() if v},
@@ -194,7 +197,7 @@ def _execute(
             run_name=run_name,
             reuse=bool(reuse),
             parent_run_id=parent_run,
-            tags=_parse_tags(tags),
+            tags={**extra, **_parse_tags(tags)},
         )
 
     if dry_run:  # no store is opened: nothing can be recorded
@@ -562,18 +565,23 @@ def doctor(tracking_uri: TrackingUriOpt = None) -> None:
 
 @config_app.command("show")
 def config_show(preset: PresetArg, overrides: OverridesArg = None) -> None:
-    """Print the resolved config as YAML."""
-    from mbrl_cli.config import resolve_config
+    """Print the resolved config as YAML, the values derived from the task ("auto") first.
+
+    Example: `mbrl config show tdmpc env.id=Reacher-v5`."""
     from mbrl_cli.config.resolve import config_yaml
+    from mbrl_cli.envs.derive import resolve_task_config
     from mbrl_cli.pipeline.launch import check_model_kind
     from mbrl_cli.pipeline.spec import load_pipeline
 
     try:
-        config = resolve_config(preset, overrides or [])
+        config, derived = resolve_task_config(preset, overrides or [])
         check_model_kind(config)
         load_pipeline(config.pipeline)
     except UserError as exc:
         _fail(str(exc), 2)
+    for item in derived:
+        typer.echo(f"# derived from {config.env.id}: {item.address} = {item.value} "
+                   f"({item.reason})")  # fmt: skip
     typer.echo(config_yaml(config), nl=False)
 
 

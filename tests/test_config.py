@@ -11,6 +11,7 @@ from pydantic import ValidationError
 
 from mbrl_cli.config import flatten_config, list_presets, resolve_config
 from mbrl_cli.config.resolve import parse_override
+from mbrl_cli.envs.derive import resolve_task_config
 from mbrl_cli.errors import UserError
 
 
@@ -76,7 +77,7 @@ def test_every_bundled_preset_validates() -> None:
     assert "quickstart" in [p.name for p in presets]
     for preset in presets:
         assert preset.description, preset.name
-        resolve_config(preset.name)
+        resolve_task_config(preset.name)  # method presets derive values from the task
 
 
 def test_config_show_and_schema(cli) -> None:

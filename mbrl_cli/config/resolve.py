@@ -142,11 +142,18 @@ def _validation_message(exc: ValidationError) -> str:
 
 
 def resolve_config(preset: str, overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
-    """The one place a RunConfig is built: defaults <- preset file <- overrides."""
+    """The one place a RunConfig is built: defaults <- preset file <- overrides. A config
+    with `auto` values (derived from the task) is built by `envs.derive.resolve_task_config`,
+    which fills them in the tree before this same validation."""
+    return validate_tree(config_tree(preset, overrides))
+
+
+def config_tree(preset: str, overrides: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
+    """The preset file with the overrides applied, before validation."""
     tree = load_preset(preset)
     for word in overrides:
         tree = apply_override(tree, *parse_override(word))
-    return validate_tree(tree)
+    return tree
 
 
 def validate_tree(tree: dict[str, Any]) -> RunConfig:

@@ -158,6 +158,11 @@ def dry_run(launch: Launch) -> str:
         f"action dims, episodes of {spec.max_episode_steps} steps"
         + (f" (each action {spec.action_repeat} raw steps)" if spec.action_repeat > 1 else ""),
         *(f"# input {name}: {uri}" for name, uri in given.items()),
+        *(
+            [f"# derived from the task: {launch.tags[tag.DERIVED]} (mbrl config show: why)"]
+            if launch.tags and tag.DERIVED in launch.tags
+            else []
+        ),
         "# dry run: nothing was run and no MLflow run was opened",
         config_yaml(launch.config).rstrip(),
     ]

@@ -11,9 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from mbrl_cli.config import resolve_config
 from mbrl_cli.config.resolve import parse_override
 from mbrl_cli.config.schema import RunConfig
+from mbrl_cli.envs.derive import resolve_task_config
 from mbrl_cli.errors import UserError
 from mbrl_cli.pipeline.spec import LoopBlock, load_pipeline
 from mbrl_cli.sweep import summary
@@ -76,7 +76,7 @@ class SweepPlan:
             *(fixed or []),
             *(f"{a.key}={a.values[0]}" for a in axes if len(a.values) == 1),
         ]
-        base = resolve_config(preset, fixed)  # the preset must be valid
+        base = resolve_task_config(preset, fixed)[0]  # the preset must be valid
         swept = [a for a in axes if len(a.values) > 1]
         grid = cells(swept)
         pipeline = load_pipeline(base.pipeline)
@@ -89,7 +89,7 @@ class SweepPlan:
     def invalid(self, cell: Cell) -> str | None:
         """Why this trial's config is invalid (it is then recorded FAILED), or None."""
         try:
-            resolve_config(self.preset, [*self.fixed, *cell.overrides])
+            resolve_task_config(self.preset, [*self.fixed, *cell.overrides])
         except UserError as exc:
             return str(exc)
         return None

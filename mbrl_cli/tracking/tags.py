@@ -25,6 +25,7 @@ VERSION = "mbrl.version"  # mbrl's own; `VERSION.<package>` for the others
 INPUT_PREFIX = "mbrl.input."  # + artifact name: the URI a run was given
 REPRODUCES = "mbrl.reproduces"
 THREADS = "mbrl.threads"  # torch's intra-op threads: float reductions depend on them
+DERIVED = "mbrl.derived"  # the config addresses derived from the task ("auto"), space-separated
 
 # checkpoints and outcomes
 CHECKPOINT_DIR = "mbrl.checkpoint_dir"

@@ -1,0 +1,38 @@
+description: PETS on any task (env.id=...) - an mlp ensemble planned with CEM over the sum of predicted rewards, no value; hindsight goals derived from the task.
+pipeline: pets
+seed: 0
+env:
+  id: Pendulum-v1          # the task: env.id=... (a registered id, dm_control/..., or module:Env)
+collect:
+  seed_steps: 200
+  steps: 200
+  policy: planner
+  exploration_noise: 0.0   # CEM's own sampling explores
+loop:
+  env_steps: 2000
+model:
+  kind: mlp
+  hidden: 128
+  layers: 3
+  lr: 0.001
+  batch_size: 32
+  goal_relabel: auto       # goal tasks: HER's future goals
+  mlp:
+    ensemble: 5
+    max_epochs: 100
+    patience: 10
+plan:
+  method: cem
+  horizon: 15
+  use_value: false
+  iterations: 3
+  samples: 200
+  elites: 20
+  policy_samples: 0
+  momentum: 0.1
+  discount: 1.0            # no value past the horizon: plans sum their predicted rewards
+evaluate:
+  policy: planner
+  episodes: 5
+  every: 500
+  batched: true

@@ -1,0 +1,43 @@
+description: TD-MPC on any task (env.id=...) - a SimNorm latent model with Q ensemble and policy prior, planned with MPPI plus value; the discount, a termination head, hindsight goals and frame stacking are derived from the task.
+pipeline: tdmpc
+seed: 0
+env:
+  id: Pendulum-v1          # the task: env.id=... (a registered id, dm_control/..., or module:Env)
+  frame_stack: auto        # pixels: 3 frames, so the memoryless encoder sees velocity
+collect:
+  seed_steps: 200
+  steps: 200
+  policy: planner
+  exploration_noise: 0.1
+loop:
+  env_steps: 2000
+model:
+  kind: tdmpc
+  hidden: 256
+  layers: 3
+  latent_dim: 64
+  lr: 0.0003
+  batch_size: 256
+  updates: 400             # per loop pass: two updates per real step
+  discount: auto           # TD-MPC2's rule from the episode length
+  goal_relabel: auto       # goal tasks: HER's future goals
+  tdmpc:
+    horizon: 3
+    num_q: 5
+    tau: 0.01              # TD-MPC2's
+    episodic: auto         # a termination head when random episodes end early
+plan:
+  method: mppi
+  horizon: 5
+  use_value: true
+  iterations: 4
+  samples: 256
+  elites: 32
+  policy_samples: 24
+  temperature: 0.5
+  discount: auto           # the model's
+evaluate:
+  policy: planner
+  episodes: 5
+  every: 500
+  batched: true            # the 5 episodes side by side: one batched plan per step

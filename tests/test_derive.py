@@ -1,0 +1,77 @@
+"""Method presets on any task: what depends on the task is derived from it at resolution
+time (`auto`), shown by `config show`, logged as params, and overridable."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mbrl_cli.envs.derive import resolve_task_config, td_mpc2_discount
+from tests.conftest import TINY
+
+
+def test_td_mpc2_discount_rule() -> None:
+    assert td_mpc2_discount(200) == pytest.approx(0.975)
+    assert td_mpc2_discount(1000) == pytest.approx(0.995)
+    assert td_mpc2_discount(50) == pytest.approx(0.95)  # clipped below
+    assert td_mpc2_discount(100_000) == pytest.approx(0.995)  # clipped above
+
+
+@pytest.mark.parametrize(
+    ("env_id", "expected"),
+    [
+        ("Pendulum-v1", {"model.discount": 0.975, "model.tdmpc.episodic": False,
+                         "model.goal_relabel": 0.0}),
+        ("InvertedPendulum-v5", {"model.discount": 0.995, "model.tdmpc.episodic": True}),
+        ("FetchReach-v4", {"model.discount": 0.95, "model.goal_relabel": 0.8,
+                           "model.tdmpc.episodic": False}),
+    ],
+)  # fmt: skip
+def test_the_tdmpc_preset_derives_its_task_settings(env_id, expected) -> None:
+    config, derived = resolve_task_config("tdmpc", [f"env.id={env_id}"])
+    values = {d.address: d.value for d in derived}
+    for address, value in expected.items():
+        assert values[address] == value, address
+    assert config.plan.discount == config.model.discount  # plans end on the model's value
+    assert config.model.tdmpc.episodic is expected["model.tdmpc.episodic"]
+
+
+def test_a_given_value_wins_and_plans_follow_the_models_discount() -> None:
+    config, derived = resolve_task_config("tdmpc", ["model.discount=0.99"])
+    assert "model.discount" not in {d.address for d in derived}
+    assert config.model.discount == config.plan.discount == 0.99
+
+
+def test_pixels_derive_the_model_kind_and_frame_stack() -> None:
+    dreamer, _ = resolve_task_config("dreamer", ["env.id=InvertedPendulum-v5", "env.obs=pixels"])
+    assert dreamer.model.kind == "rssm" and dreamer.env.frame_stack == 1
+    tdmpc, _ = resolve_task_config("tdmpc", ["env.id=InvertedPendulum-v5", "env.obs=pixels"])
+    assert tdmpc.env.frame_stack == 3
+    assert resolve_task_config("dreamer")[0].model.kind == "mlp"
+
+
+def test_config_show_says_what_was_derived_and_why(cli) -> None:
+    result = cli("config", "show", "tdmpc", "env.id=InvertedPendulum-v5", store=False)
+    assert result.exit_code == 0, result.stderr
+    assert "# derived from InvertedPendulum-v5: model.tdmpc.episodic = True" in result.stdout
+    assert "  discount: 0.995" in result.stdout
+
+
+def test_auto_where_nothing_is_derived_exits_2_naming_the_key(cli) -> None:
+    result = cli("config", "show", "tdmpc", "plan.horizon=auto", store=False)
+    assert result.exit_code == 2
+    assert "plan.horizon: 'auto' is not derived" in result.stderr
+
+
+def test_a_method_preset_runs_on_a_task_nobody_tuned_it_for(cli, client) -> None:
+    """`mbrl run tdmpc env.id=...` with no other key than tiny sizes: derived values are
+    params like every other, and the run says which were derived."""
+    result = cli("run", "tdmpc", "env.id=examples.point_mass:PointMass-v0", *TINY,
+                 "model.updates=40", "evaluate.every=0", "--json")  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    run = client.get_run(json.loads(result.stdout)["run_id"])
+    assert run.data.params["model.discount"] == "0.95"  # episodes of 100 steps
+    assert run.data.params["model.tdmpc.episodic"] == "false"
+    assert "model.discount" in run.data.tags["mbrl.derived"].split()
+    assert run.data.metrics["final/eval_return_mean"] < 0
