@@ -4,10 +4,11 @@
     python benchmarks/results_table.py --write README.md  # replace the table in the README
     python benchmarks/results_table.py --check README.md  # exit 1 if the README's is stale
 
-Reads every `benchmarks/results/*.json` that `sample_efficiency.py --out` wrote, one row
-per file in preset order. A row holds what that run measured: steps to target per seed
-and their median, final returns, one seed's wall time and where it went, planning
-latency, and the machine, thread layout and commit it ran on.
+Reads every `benchmarks/results/*.json` that `sample_efficiency.py --out` (one preset) or
+`suite.py --out` (a method on each task) wrote: one row per preset or task. A row holds
+what that run measured: steps to target per seed and their median, final returns, one
+seed's wall time and where it went, planning latency, and the machine, thread layout and
+commit it ran on.
 """
 
 from __future__ import annotations
@@ -75,8 +76,13 @@ def table(results: list[dict]) -> str:
 
 
 def load(folder: Path = RESULTS) -> list[dict]:
-    """The results in preset order (the README's preset table's order is alphabetical)."""
-    return [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
+    """The results in file order: `PRESET.json` from sample_efficiency.py holds one,
+    `suite-METHOD.json` from suite.py one per task."""
+    results = []
+    for path in sorted(folder.glob("*.json")):
+        data = json.loads(path.read_text())
+        results.extend(data.get("results", [data]))
+    return results
 
 
 def replaced(readme: str, generated: str) -> str:

@@ -62,7 +62,9 @@ def _core_groups(jobs: int) -> list[set[int]]:
     return [set(cores[i::jobs]) for i in range(jobs)]
 
 
-def run_jobs(jobs: list[Job], parallel: int) -> list[dict]:
+def run_jobs(
+    jobs: list[Job], parallel: int, on_done: Callable[[int, dict], None] | None = None
+) -> list[dict]:
     """Runs the jobs, `parallel` at a time, each pinned to its own cores with as many
     threads (so concurrent runs do not slow each other down by oversubscription).
 
@@ -118,6 +120,8 @@ def run_jobs(jobs: list[Job], parallel: int) -> list[dict]:
                     else:
                         error = err.read().strip().splitlines()[-1:]
                         results[index] = {"seed": job.seed, "error": error, "wall_s": wall}
+                    if on_done is not None:  # as each finishes: a killed caller keeps these
+                        on_done(index, results[index])
     finally:
         signal.signal(signal.SIGTERM, previous)
     if stopped:

@@ -1,0 +1,42 @@
+"""benchmarks/suite.py: a method preset on a task, resumable — a second call with --resume
+runs nothing that finished and reports the same figures."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+# random acting: what is tested is the bookkeeping, not learning
+TINY = ["collect.seed_steps=100", "collect.steps=100", "loop.env_steps=200",
+        "evaluate.episodes=1", "plan.samples=32", "plan.elites=4", "plan.iterations=1",
+        "model.mlp.max_epochs=2", "collect.policy=random", "evaluate.policy=random"]  # fmt: skip
+
+
+def _suite(tmp_path: Path, *extra: str) -> dict:
+    command = [sys.executable, str(ROOT / "benchmarks" / "suite.py"), "--method", "pets",
+               "--tasks", "pendulum", "--seeds", "0",
+               "--tracking-uri", f"sqlite:///{tmp_path / 'bench.db'}",
+               *(f"--override={w}" for w in TINY), *extra]  # fmt: skip
+    done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads(done.stdout)
+
+
+def test_the_suite_runs_a_method_preset_and_resumes_without_rerunning(tmp_path) -> None:
+    first = _suite(tmp_path)
+    [entry] = first["results"]
+    assert entry["preset"] == "pets on pendulum" and entry["target"] == -200
+    [run] = entry["runs"]
+    assert run["history"] and run["history"][-1][0] == 200  # evaluated at the budget's end
+    again = _suite(tmp_path, "--resume")
+    assert again["results"][0]["runs"][0]["run_id"] == run["run_id"]  # reused, not re-run
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'bench.db'}")
+    experiment = client.get_experiment_by_name("bench-pets")
+    parents = [r for r in client.search_runs([experiment.experiment_id])
+               if "mlflow.parentRunId" not in r.data.tags]  # fmt: skip
+    assert len(parents) == 1
