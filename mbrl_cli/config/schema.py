@@ -302,6 +302,12 @@ class RunConfig(Section):
         0, ge=0, lt=2**32, description="Seeds python, numpy, torch and the envs (< 2^32)."
     )
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present.")
+    system_metrics: bool = Field(
+        True,
+        description="Log the machine's CPU, memory, disk and network (and GPU) use on pipeline "
+        "runs as MLflow system metrics (system/...), every "
+        "MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL seconds (10).",
+    )
     target_return: float | None = Field(
         None, description="Evaluation return whose first reach logs real_steps_to_target."
     )

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from mbrl_cli.console import stderr, summary_table
+from mbrl_cli.data.digests import META_NAME, read_meta
 from mbrl_cli.envs import EnvSpec, MbrlEnv, make_env
 from mbrl_cli.errors import UserError, cause
 from mbrl_cli.loop import LoopState, StageContext, StageLog
@@ -58,6 +59,11 @@ class RunResult:
             "metrics": self.metrics,
             "experiment_id": self.experiment_id,
         }
+
+
+# artifacts that are also MLflow logged models, with their model_type
+LOGGED_MODEL_KINDS = {"model": "mbrl-world-model", "actor": "mbrl-actor"}
+DATASET_USERS = ("fit-model", "train-actor", "dream")  # stages that learn from the dataset
 
 
 class ArtifactWriteError(RuntimeError):
@@ -127,6 +133,12 @@ class Runner:
         self._writer: WriterLock | None = None
         self._last_checkpoint_steps = 0
         self.budget = TimeBudget(store)  # restarted when a run opens
+        self._stop_system_metrics: Callable[[], None] = lambda: None
+
+    def _watch_system(self, root: RunLog, *, resume: bool) -> None:
+        """System metrics (system/cpu_utilization_percentage, ...) on the pipeline run."""
+        if self.config.system_metrics:
+            self._stop_system_metrics = self.store.start_system_metrics(root.run_id, resume=resume)
 
     # -- public ---------------------------------------------------------------------
     def run_pipeline(self, pipeline: Pipeline) -> RunResult:
@@ -138,6 +150,7 @@ class Runner:
         self._writer.acquire(root.run_id)  # a new run: nobody else holds it
         self._announce(root)
         root.set_tags({tag.CHECKPOINT_DIR: str(self._checkpoints)})
+        self._watch_system(root, resume=False)
         return self._guarded(lambda: self._pipeline_body(pipeline, Position()))
 
     def resume_pipeline(self, pipeline: Pipeline, run_id: str) -> RunResult:
@@ -164,6 +177,7 @@ class Runner:
             key = self.runs.key(run)
             run.resume_after(counts.get(key, {}), last.get(key, {}))
         root.set_tags({tag.RESUMED_FROM: folder.name if folder else "start"})
+        self._watch_system(root, resume=True)
         return self._guarded(lambda: self._pipeline_body(pipeline, position))
 
     def run_stage(self, stage: str) -> RunResult:
@@ -337,22 +351,46 @@ class Runner:
         return hits[0].env_steps if hits else None
 
     def _log_artifacts(self) -> dict[str, str]:
+        """Each artifact a stage made, logged on that stage's run; the world model and the
+        actor also as MLflow logged models (`<name>:logged`: their models:/ URI), the dataset
+        as an MLflow dataset input of the runs that made and used it."""
         uris = {}
         for name, value in self.state.artifacts.items():
             producer = self.state.producers.get(name)
             if producer is None:  # an input nobody changed: it already lives elsewhere
+                if name == "dataset" and name in (self.launch.inputs or {}):
+                    self._record_dataset(self.launch.inputs[name], None, None)
                 continue
             run = self.runs.stages[producer]
             try:
                 folder = run.scratch_dir() / name
                 value.save(folder)
                 uris[name] = run.log_artifact_dir(folder, name)
+                if name in LOGGED_MODEL_KINDS:
+                    uris[f"{name}:logged"] = run.log_model(
+                        name, folder, LOGGED_MODEL_KINDS[name],
+                        {"env.id": self.spec.env_id, "model.kind": self.config.model.kind},
+                    )  # fmt: skip
             except (OSError, RuntimeError) as exc:  # a full disk (torch.save: RuntimeError)
                 raise ArtifactWriteError(
                     f"writing artifact '{name}' failed ({_write_problem(exc)}); "
                     f"logged before it: {', '.join(uris) or 'none'}"
                 ) from exc
+            if name == "dataset":
+                self._record_dataset(uris[name], folder, run)
         return {**self.cache.reused_uris, **uris}
+
+    def _record_dataset(self, uri: str, folder: Path | None, producer: RunLog | None) -> None:
+        """The dataset as an input of the run that collected it and of the stage runs that
+        trained or dreamed on it: the UI's Datasets link them by its digest."""
+        meta = read_meta(folder / META_NAME) if folder is not None else {}
+        digest = meta.get("sha256") or self.state.artifact_keys.get("dataset") or "unknown"
+        profile = {k: meta[k] for k in ("episodes", "transitions") if k in meta}
+        used_by = [(producer, "collected")] if producer is not None else []
+        used_by += [(self.runs.stages[s], "training") for s in DATASET_USERS
+                    if s in self.runs.stages]  # fmt: skip
+        for run, context in used_by:
+            run.log_dataset("dataset", uri, digest, context, profile)
 
     def _guarded(self, body: Callable[[], None]) -> RunResult:
         """Runs `body`, then logs the artifacts; every run ends FINISHED, FAILED (with the
@@ -372,6 +410,7 @@ class Runner:
                 raise
             raise RunFailed(root.run_id, exc, unrecorded) from exc
         finally:
+            self._stop_system_metrics()
             for env in self._envs.values():
                 env.close()
             self._envs.clear()

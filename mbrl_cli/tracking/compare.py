@@ -1,7 +1,8 @@
 """Comparing logged runs: what `reproduce` checks and what `compare` shows.
 
-Wall-clock figures (`*_per_s`, `*_seconds`, `ms_per_*`, the `time/` budget) measure the
-machine, not the run, and never take part in an equality check.
+Wall-clock figures (`*_per_s`, `*_seconds`, `ms_per_*`, the `time/` budget) and MLflow's
+system metrics (`system/`) measure the machine, not the run, and never take part in an
+equality check.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from dataclasses import dataclass
 
 from mbrl_cli.tracking.store import TrackingStore
 
-TIMING_MARKERS = ("_per_s", "_seconds", "ms_per_", "time/")
+TIMING_MARKERS = ("_per_s", "_seconds", "ms_per_", "time/", "system/")
 PIPELINE = "pipeline"
 
 

@@ -8,12 +8,14 @@ once, and so that nothing global leaks between runs in one process.
 from __future__ import annotations
 
 import fcntl
+import json
 import logging
 import os
 import shutil
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -26,6 +28,7 @@ DEFAULT_STORE_DIR = Path("runs")
 MAX_METRICS_PER_BATCH = 1000
 FLUSH_EVERY_S = 15.0  # so that the MLflow UI shows a long run's progress as it goes
 MAX_PARAMS_PER_BATCH = 100
+SAMPLING_INTERVAL_ENV = "MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL"
 MAX_PARAM_CHARS = 6000
 FINISHED, FAILED, KILLED = "FINISHED", "FAILED", "KILLED"
 
@@ -241,6 +244,35 @@ class RunLog:
     def log_text(self, text: str, file_name: str) -> None:
         self.store.client.log_text(self.run_id, text, file_name)
 
+    def log_dataset(
+        self, name: str, uri: str, digest: str, context: str, profile: dict[str, Any]
+    ) -> None:
+        """The dataset as an MLflow input of this run, so the UI's Datasets show it and link
+        the runs that share it (same name and digest): where it lives, its size, and how this
+        run used it (`context`: collected, training, ...)."""
+        from mlflow.entities import Dataset, DatasetInput, InputTag
+
+        dataset = Dataset(name=name, digest=digest[:16], source_type="mbrl-episodes",
+                          source=json.dumps({"uri": uri}), profile=json.dumps(profile))  # fmt: skip
+        entry = DatasetInput(dataset, tags=[InputTag(tag.DATASET_CONTEXT, context)])
+        self.store.client.log_inputs(self.run_id, datasets=[entry])
+
+    def log_model(self, name: str, local_dir: Path, kind: str, params: dict[str, Any]) -> str:
+        """The folder also as an MLflow logged model of this run (the UI's Models), loadable
+        by its `models:/<model_id>` URI; returns that URI. No flavour: mbrl loads it back."""
+        from mlflow.entities import LoggedModelOutput, LoggedModelStatus
+
+        client = self.store.client
+        experiment_id = client.get_run(self.run_id).info.experiment_id
+        model = client.create_logged_model(
+            experiment_id, name=name, source_run_id=self.run_id, model_type=kind,
+            params={k: _param_text(v) for k, v in params.items()},
+        )  # fmt: skip
+        client.log_model_artifacts(model.model_id, str(local_dir))
+        client.finalize_logged_model(model.model_id, LoggedModelStatus.READY)
+        client.log_outputs(self.run_id, [LoggedModelOutput(model.model_id, step=0)])
+        return f"models:/{model.model_id}"
+
     def scratch_dir(self) -> Path:
         """A temporary folder to write artifacts into before logging them."""
         return Path(tempfile.mkdtemp(prefix="artifact-", dir=self.store.scratch))
@@ -356,6 +388,28 @@ class TrackingStore:
             all_tags[tag.PARENT] = parent.run_id
         run = self.client.create_run(experiment_id, run_name=name, tags=all_tags)
         return RunLog(self, run.info.run_id, name)
+
+    def start_system_metrics(self, run_id: str, *, resume: bool) -> Callable[[], None]:
+        """MLflow's monitor sampling CPU, memory, disk, network (and GPU) use into the run as
+        `system/...` metrics from a background thread; returns its stop. The interval is
+        MLflow's own setting (MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL, 10 s)."""
+        # its start and stop notices (and "Skip logging GPU metrics") would sit in every
+        # run's terminal output
+        logging.getLogger("mlflow.system_metrics").setLevel(logging.WARNING)
+        try:
+            from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
+
+            monitor = SystemMetricsMonitor(
+                run_id,
+                sampling_interval=float(os.environ.get(SAMPLING_INTERVAL_ENV, "10")),
+                resume_logging=resume,
+                tracking_uri=self.uri,
+            )
+            monitor.start()
+        except Exception as exc:  # e.g. psutil missing: the run goes on without them
+            logging.getLogger(__name__).warning("no system metrics: %s", cause(exc))
+            return lambda: None
+        return monitor.finish
 
     def run_status(self, run_id: str) -> str:
         return self.get_run(run_id).status
@@ -475,8 +529,9 @@ class TrackingStore:
         return local.read_text()
 
     def fetch_artifact(self, uri: str) -> Path:
-        """A local path for an input: `runs:/<id>/<path>`, any MLflow artifact URI, or a file."""
-        if "://" not in uri and not uri.startswith("runs:/"):
+        """A local path for an input: `runs:/<id>/<path>`, a logged model's `models:/<id>`,
+        any MLflow artifact URI, or a file."""
+        if "://" not in uri and not uri.startswith(("runs:/", "models:/")):
             path = Path(uri)
             if not path.exists():
                 raise UserError(f"input not found: {uri}")
@@ -485,11 +540,18 @@ class TrackingStore:
         from mlflow.exceptions import MlflowException
 
         uri = self.resolve_uri(uri)
+        source = uri
+        if uri.startswith("models:/"):  # a logged model: its own artifact location
+            try:
+                model = self.client.get_logged_model(uri.removeprefix("models:/"))
+            except MlflowException as exc:
+                raise UserError(f"artifact not found: {uri} ({cause(exc, 200)})") from None
+            source = model.artifact_location
 
         destination = tempfile.mkdtemp(prefix="input-", dir=self.scratch)
         try:
             local = download_artifacts(
-                artifact_uri=uri, dst_path=destination, tracking_uri=self.uri
+                artifact_uri=source, dst_path=destination, tracking_uri=self.uri
             )
         except (MlflowException, OSError) as exc:
             first_line = (

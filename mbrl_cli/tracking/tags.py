@@ -8,6 +8,7 @@ NOTE = "mlflow.note.content"  # MLflow's own: the run's description in the UI
 SOURCE_NAME = "mlflow.source.name"  # MLflow's own: the UI's Source column
 SOURCE_TYPE = "mlflow.source.type"
 SOURCE_GIT_COMMIT = "mlflow.source.git.commit"
+DATASET_CONTEXT = "mlflow.data.context"  # MLflow's own tag on a run's dataset input
 
 KIND = "mbrl.kind"  # one of the kinds below
 PIPELINE, STAGE_RUN, SWEEP = "pipeline", "stage", "sweep"

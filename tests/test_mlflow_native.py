@@ -1,0 +1,53 @@
+"""MLflow-native records: the dataset is an input of the runs that collected and used it,
+the world model is a logged model that loads back by its models:/ URI, pipeline runs carry
+system metrics unless switched off."""
+
+from __future__ import annotations
+
+import json
+
+from tests.conftest import TINY
+
+
+def test_dataset_inputs_logged_model_and_system_metrics(cli, client, monkeypatch) -> None:
+    monkeypatch.setenv("MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL", "1")
+    result = cli("run", "quickstart", *TINY, "--json", "--experiment", "native-records")
+    assert result.exit_code == 0, result.stderr
+    summary = json.loads(result.stdout)
+    children = {
+        r.data.tags["mbrl.stage"]: r
+        for r in client.search_runs(
+            [client.get_run(summary["run_id"]).info.experiment_id],
+            f"tags.`mlflow.parentRunId` = '{summary['run_id']}'",
+        )
+    }
+    # the dataset: an input of collect ("collected") and fit-model ("training"), one digest
+    inputs = {}
+    for stage in ("collect", "fit-model"):
+        [entry] = client.get_run(children[stage].info.run_id).inputs.dataset_inputs
+        inputs[stage] = (entry.dataset.digest, [t.value for t in entry.tags])
+        assert json.loads(entry.dataset.profile)["transitions"] == 200
+    assert inputs["collect"][0] == inputs["fit-model"][0]
+    assert inputs["collect"][1] == ["collected"] and inputs["fit-model"][1] == ["training"]
+    # the world model: a logged model of the fit-model run, READY
+    model_uri = summary["artifacts"]["model:logged"]
+    model = client.get_logged_model(model_uri.removeprefix("models:/"))
+    assert model.source_run_id == children["fit-model"].info.run_id
+    assert model.model_type == "mbrl-world-model" and str(model.status).endswith("READY")
+    # system metrics on the pipeline run
+    metrics = client.get_run(summary["run_id"]).data.metrics
+    assert "system/cpu_utilization_percentage" in metrics
+    assert "system/system_memory_usage_megabytes" in metrics
+    # and the logged model loads back by its URI as well as by runs:/
+    for given in (model_uri, summary["artifacts"]["model"]):
+        loaded = cli("evaluate", "quickstart", *TINY, "evaluate.policy=planner", "--model", given)
+        assert loaded.exit_code == 0, loaded.stderr
+
+
+def test_system_metrics_switch_off(cli, client, monkeypatch) -> None:
+    monkeypatch.setenv("MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL", "1")
+    result = cli("run", "quickstart", *TINY, "system_metrics=false", "collect.policy=random",
+                 "evaluate.policy=random", "--json")  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    metrics = client.get_run(json.loads(result.stdout)["run_id"]).data.metrics
+    assert not [k for k in metrics if k.startswith("system/")]
