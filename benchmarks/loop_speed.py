@@ -1,0 +1,121 @@
+"""Whole runs of the current tree against a git revision, side by side; prints JSON.
+
+    python benchmarks/loop_speed.py --presets quickstart,pendulum-tdmpc --against 617820f
+        [--seeds 0,1,2] [--threads 2] [--override key=value ...] [--out FILE]
+
+The revision is checked out into a temporary git worktree. For each preset and seed, one
+`mbrl run` of each tree runs in turn (current, revision, current, ...: alternating, so a
+machine that slows down over the hour slows both alike), one at a time, each with the same
+seed, thread count and overrides, into a store of its own. The JSON gives each run's wall
+time (the process, start to end) and steps to the preset's target, and per preset the
+median wall times, their ratio (revision / current: above 1 means the current tree is
+faster) and the median steps to target of each tree. Never run it beside another timed job.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from sample_efficiency import _machine, _median_steps, steps_to_target  # this folder
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(tree: Path, preset: str, seed: int, threads: int, overrides: list[str], store: Path):
+    """One `mbrl run` of `tree`'s code (its own package on PYTHONPATH), timed as a process."""
+    env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS=str(threads),
+               MKL_NUM_THREADS=str(threads))  # fmt: skip
+    uri = f"sqlite:///{store}"
+    command = [sys.executable, "-m", "mbrl_cli", "run", preset, f"seed={seed}", *overrides,
+               "--json", "--tracking-uri", uri]  # fmt: skip
+    started = time.perf_counter()
+    done = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - started
+    if done.returncode != 0:
+        return {"seed": seed, "wall_s": wall, "error": done.stderr.strip().splitlines()[-1:]}
+    summary = json.loads(done.stdout)
+    history = _history(tree, env, uri, summary["run_id"])
+    return {"seed": seed, "wall_s": wall, "run_id": summary["run_id"], "history": history,
+            "final": summary["metrics"].get("final/eval_return_mean")}  # fmt: skip
+
+
+def _history(tree: Path, env: dict[str, str], uri: str, run_id: str) -> list[list[float]]:
+    """The run's eval/return_mean history, read with that tree's own mlflow client."""
+    script = ("import json, sys; from mlflow.tracking import MlflowClient; "
+              "h = MlflowClient(sys.argv[1]).get_metric_history(sys.argv[2], 'eval/return_mean'); "
+              "print(json.dumps([[m.step, m.value] for m in h]))")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", script, uri, run_id], cwd=tree, env=env,
+                         capture_output=True, text=True, check=True).stdout  # fmt: skip
+    return json.loads(out)
+
+
+def _target(tree: Path, preset: str, overrides: list[str]) -> float | None:
+    script = ("import sys; from mbrl_cli.config import resolve_config; "
+              "print(resolve_config(sys.argv[1], sys.argv[2:]).target_return)")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", script, preset, *overrides], cwd=tree,
+                         env=dict(os.environ, PYTHONPATH=str(tree)), capture_output=True,
+                         text=True, check=True).stdout.strip()  # fmt: skip
+    return None if out == "None" else float(out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--presets", default="quickstart,pendulum-tdmpc")
+    parser.add_argument("--against", required=True, help="a git revision to compare with")
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
+    parser.add_argument("--override", action="append", default=[])
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    with tempfile.TemporaryDirectory(prefix="loop-speed-") as scratch:
+        other = Path(scratch) / "against"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q",
+                        str(other), args.against], check=True)  # fmt: skip
+        try:
+            trees = {"current": ROOT, "against": other}
+            results = []
+            for preset in args.presets.split(","):
+                target = _target(ROOT, preset, args.override)
+                runs: dict[str, list[dict]] = {"current": [], "against": []}
+                for seed in seeds:
+                    order = ("current", "against") if seed % 2 == 0 else ("against", "current")
+                    for name in order:
+                        store = Path(scratch) / f"{name}-{preset}-{seed}.db"
+                        runs[name].append(_run(trees[name], preset, seed, args.threads,
+                                               args.override, store))  # fmt: skip
+                entry: dict = {"preset": preset, "target": target}
+                for name, done in runs.items():
+                    walls = [r["wall_s"] for r in done if "error" not in r]
+                    reached = [steps_to_target(r.get("history", []), target)
+                               if target is not None else None for r in done]  # fmt: skip
+                    entry[name] = {
+                        "runs": done,
+                        "median_wall_s": statistics.median(walls) if walls else None,
+                        "steps_to_target": reached,
+                        "median_steps_to_target": _median_steps(reached),
+                    }
+                cur, old = entry["current"]["median_wall_s"], entry["against"]["median_wall_s"]
+                entry["speedup"] = old / cur if cur and old else None
+                results.append(entry)
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
+                            str(other)], check=False)  # fmt: skip
+    text = json.dumps({"against": args.against, "threads": args.threads, "seeds": seeds,
+                       "overrides": args.override, "results": results,
+                       "machine": _machine()}, indent=2)  # fmt: skip
+    if args.out is not None:
+        args.out.write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
