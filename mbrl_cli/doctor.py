@@ -8,6 +8,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 RENDER_PROBE = """
 import gymnasium as gym, numpy as np
@@ -86,23 +87,42 @@ def check_robotics() -> Check:
 
 
 def check_store(tracking_uri: str | None) -> Check:
-    from mbrl_cli.tracking import TrackingStore
+    """MLflow's round trip (a run with a metric, read back) on a temporary store, so that
+    doctor leaves nothing in the user's; the user's store is only checked for access."""
+    import tempfile
 
-    store = None
+    from mbrl_cli.tracking import TrackingStore
+    from mbrl_cli.tracking.store import default_tracking_uri
+
+    where = tracking_uri or default_tracking_uri()
+    fix = "make runs/ writable, or pass --tracking-uri / MLFLOW_TRACKING_URI"
+    with tempfile.TemporaryDirectory(prefix="mbrl-doctor-") as folder:
+        store = None
+        try:
+            store = TrackingStore(f"sqlite:///{folder}/mlflow.db")
+            run = store.start_run(store.experiment_id("doctor"), "doctor")
+            run.log_metrics({"doctor/ok": 1.0}, 0)
+            run.finish()
+            assert store.get_run(run.run_id).metrics["doctor/ok"] == 1.0
+        except Exception as exc:
+            return Check("tracking store", False, f"MLflow: {type(exc).__name__}: {exc}"[:200],
+                         "pip install -e . (reinstalls mlflow)")  # fmt: skip
+        finally:
+            if store is not None:
+                store.close()
+    if where.startswith("sqlite:///"):
+        db = Path(where.removeprefix("sqlite:///"))
+        folder = db.parent if db.parent.exists() else db.parent.parent
+        if not os.access(folder, os.W_OK) or (db.exists() and not os.access(db, os.W_OK)):
+            return Check("tracking store", False, f"{where}: not writable", fix)
+        return Check("tracking store", True, f"MLflow works; {where} writable")
     try:
-        store = TrackingStore(tracking_uri)
-        run = store.start_run(store.experiment_id("mbrl-doctor"), "doctor")
-        run.log_metrics({"doctor/ok": 1.0}, 0)
-        run.finish()
-        store.delete_run(run.run_id)
+        store = TrackingStore(where)  # a server: reachable and answering
+        store.recent_runs(limit=1)
+        store.close()
     except Exception as exc:
-        where = store.uri if store else tracking_uri or "runs/mlflow.db"
-        fix = "make runs/ writable, or pass --tracking-uri / MLFLOW_TRACKING_URI"
         return Check("tracking store", False, f"{where}: {type(exc).__name__}: {exc}"[:200], fix)
-    finally:
-        if store is not None:
-            store.close()
-    return Check("tracking store", True, f"{store.uri} writable")
+    return Check("tracking store", True, f"MLflow works; {where} answers")
 
 
 def _tiny_fit(seed: int) -> list[float]:

@@ -75,3 +75,22 @@ def test_shell_completion_offers_commands_and_presets() -> None:
     assert complete("mbrl ru") == ["run", "runs"]
     assert "pendulum-tdmpc" in complete("mbrl run pendulum-")
     assert all(name.startswith("inv") for name in complete("mbrl sweep inv"))
+
+
+def test_doctor_leaves_the_users_store_alone(cli, tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    result = cli("doctor", store=False)
+    assert "tracking store" in result.stderr
+    assert not (tmp_path / "runs").exists()  # its MLflow round trip used a temporary store
+
+
+def test_a_video_of_a_classic_control_task_prints_no_xdg_error(tmp_path) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in ("XDG_RUNTIME_DIR", "SDL_VIDEODRIVER")}
+    done = subprocess.run(
+        [sys.executable, "-m", "mbrl_cli", "evaluate", "quickstart", "evaluate.policy=random",
+         "evaluate.episodes=1", "evaluate.video=true", "system_metrics=false",
+         "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "XDG_RUNTIME_DIR" not in done.stderr

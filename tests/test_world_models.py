@@ -392,6 +392,10 @@ def test_fit_model_then_dream_through_run_uris(cli, client) -> None:
     assert client.list_artifacts(summary["run_id"], "plots")[0].path.endswith(".png")
     run = client.get_run(summary["run_id"])
     assert run.data.metrics["dream/transitions_per_s"] > 0
+    # the summary's headline: the error one step out and at the horizon
+    assert run.data.metrics["dream/open_loop_error_k1"] == history[0].value
+    assert run.data.metrics["dream/open_loop_error_at_horizon"] == history[-1].value
+    assert "dream/open_loop_error_k1" in dreamt.stderr
 
 
 def test_fit_model_without_a_dataset_is_exit_2(cli) -> None:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import ctypes.util
 import os
 import subprocess
 import sys
+import tempfile
 
 BACKENDS = ("egl", "osmesa")
 INSTALL_HINT = (
@@ -22,10 +24,23 @@ def _set(backend: str) -> str:
     return backend
 
 
+def quiet_headless_sdl() -> None:
+    """Classic-control tasks draw their frames with pygame, whose SDL prints "XDG_RUNTIME_DIR
+    is invalid or not set" on a headless machine: give it a private runtime folder and no
+    display to look for (a user's own settings win)."""
+    if "XDG_RUNTIME_DIR" not in os.environ:
+        folder = os.path.join(tempfile.gettempdir(), f"mbrl-runtime-{os.getuid()}")
+        with contextlib.suppress(OSError):
+            os.makedirs(folder, mode=0o700, exist_ok=True)
+            os.environ["XDG_RUNTIME_DIR"] = folder
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+
 def configure_default_backend() -> str | None:
     """Cheap choice for processes that may never render: the first backend whose library
     is installed. A user's MUJOCO_GL wins; PYOPENGL_PLATFORM is kept equal to it, since a
     mismatch gives a misleading 'MuJoCo is not installed'."""
+    quiet_headless_sdl()
     chosen = os.environ.get("MUJOCO_GL")
     if chosen:
         os.environ.setdefault("PYOPENGL_PLATFORM", chosen)

@@ -141,7 +141,12 @@ def dream_throughput(
     "dream",
     inputs=("model", "dataset", "actor"),
     required_inputs=("model", "dataset"),
-    summary_metrics=("dream/transitions_per_s", "dream/imagined_per_real"),
+    summary_metrics=(
+        "dream/open_loop_error_k1",
+        "dream/open_loop_error_at_horizon",
+        "dream/transitions_per_s",
+        "dream/imagined_per_real",
+    ),
     reads=("dream", "model"),
     time_part="dream",
 )
@@ -189,5 +194,8 @@ def dream(ctx: StageContext) -> None:
             "dream/transitions_per_s": rate,
             "dream/imagined_per_real": cfg.parallel * horizon / max(dataset.num_transitions, 1),
             "dream/horizon": float(horizon),
+            # the headline: how wrong one step is, and how wrong the last one is
+            "dream/open_loop_error_k1": errors[0],
+            "dream/open_loop_error_at_horizon": errors[-1],
         }
     )
