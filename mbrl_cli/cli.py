@@ -96,9 +96,19 @@ def _root(
     version: Annotated[
         bool, typer.Option("--version", callback=_version, is_eager=True, help="Show the version.")
     ] = False,
+    quiet: Annotated[
+        bool,
+        typer.Option(
+            "--quiet", "-q", help="No progress bars, notes or tables on stderr; errors still show."
+        ),
+    ] = False,
 ) -> None:
     """Stages: collect, fit-model, dream, train-actor, plan, evaluate; `mbrl run PRESET`
-    chains them into a pipeline."""
+    chains them into a pipeline. Example: `mbrl --quiet run quickstart`."""
+    if quiet:
+        from mbrl_cli.console import stderr
+
+        stderr.quiet = True
 
 
 def _fail(message: str, code: int) -> None:
@@ -106,6 +116,7 @@ def _fail(message: str, code: int) -> None:
 
     from mbrl_cli.console import stderr
 
+    stderr.quiet = False  # --quiet silences all but this
     # escaped: a message may hold brackets ("[steps, action_dim]") that are not markup
     stderr.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)

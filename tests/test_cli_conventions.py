@@ -94,3 +94,18 @@ def test_a_video_of_a_classic_control_task_prints_no_xdg_error(tmp_path) -> None
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert "XDG_RUNTIME_DIR" not in done.stderr
+
+
+def test_quiet_leaves_stderr_empty_but_for_errors(tmp_path) -> None:
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    base = [sys.executable, "-m", "mbrl_cli", "--quiet"]
+    done = subprocess.run(
+        [*base, "run", "quickstart", *TINY, "collect.policy=random", "evaluate.policy=random",
+         "system_metrics=false", "--tracking-uri", uri],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    assert len(done.stdout.strip()) == 32  # the run id, for scripts
+    bad = subprocess.run([*base, "run", "quickstart", "env.id=NoSuchTask-v0"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert bad.returncode == 2 and "env.id" in bad.stderr

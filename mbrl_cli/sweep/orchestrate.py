@@ -13,6 +13,7 @@ from pathlib import Path
 
 from mbrl_cli.config.resolve import parse_override
 from mbrl_cli.config.schema import RunConfig
+from mbrl_cli.console import Bar, progress_bar
 from mbrl_cli.envs.derive import resolve_task_config
 from mbrl_cli.errors import UserError
 from mbrl_cli.pipeline.spec import LoopBlock, load_pipeline
@@ -148,6 +149,7 @@ class Sweep:
         self.experiment_id = store.experiment_id(experiment or Path(preset).stem)
         self.parent: RunLog | None = None
         self.done: dict[int, TrialOutcome] = {}
+        self._bar: Bar | None = None
 
     # -- running ----------------------------------------------------------------------
     def run(self) -> SweepResult:
@@ -183,10 +185,11 @@ class Sweep:
             f"executor, {self.workers} at a time x {self.threads} threads", highlight=False,
         )  # fmt: skip
         try:
-            if self.reuse and len(trials) > 1:  # the first fills the stage cache for the rest
-                self.executor.run(trials[:1], self._on_done)
-                trials = trials[1:]
-            self.executor.run(trials, self._on_done)
+            with progress_bar("sweep", total=len(trials), unit="trials") as self._bar:
+                if self.reuse and len(trials) > 1:  # the first fills the stage cache
+                    self.executor.run(trials[:1], self._on_done)
+                    trials = trials[1:]
+                self.executor.run(trials, self._on_done)
         except KeyboardInterrupt:
             self.executor.stop()
             self._mark_unfinished_killed()
@@ -223,6 +226,8 @@ class Sweep:
         from mbrl_cli.console import stderr
 
         self.done[outcome.trial.index] = outcome
+        if self._bar is not None:
+            self._bar.advance()
         cell = outcome.trial.cell
         if outcome.returncode == 0:
             stderr.print(f"trial {outcome.trial.index} done ({outcome.wall_s:.0f} s): "
