@@ -75,9 +75,13 @@ def evaluate(ctx: StageContext) -> None:
         Evaluation(ctx.state.env_steps, metrics["eval/return_mean"], success_rate)
     )
     if cfg.video:
+        rewards = results[0].episode["rewards"]
+        so_far = np.concatenate([[0.0], np.cumsum(rewards)])  # frame t follows t actions
+        captions = [f"step {t}  return {r:.1f}" for t, r in enumerate(so_far)]
         gif = save_gif(
             results[0].frames,
             ctx.log.scratch_dir() / f"eval_{ctx.state.env_steps}.gif",
             cfg.video_fps,
+            captions[: len(results[0].frames)],
         )
         ctx.log.file(gif, "videos")

@@ -78,6 +78,17 @@ def _finite_or_none(value: Any) -> Any:
     return None if isinstance(value, float) and not math.isfinite(value) else value
 
 
+def _shared_target(runs: list[RunRecord]) -> float | None:
+    """The target return every compared run had (a line on the plot), or None."""
+    targets = {run.params.get("target_return") for run in runs}
+    if len(targets) != 1:
+        return None
+    try:
+        return float(targets.pop())
+    except (TypeError, ValueError):  # "None": no target
+        return None
+
+
 def default_folder(root: Path, compared: list[str]) -> Path:
     """One folder per comparison, named from the run and sweep ids compared, so a second
     comparison does not overwrite the first: their short ids, or a digest of many."""
@@ -108,5 +119,5 @@ def compare_runs(
         out = default_folder(root, [store.get_run(i).run_id for i in ids])
     out.mkdir(parents=True, exist_ok=True)
     files = [summary.write_csv(cells, out / "compare.csv"),
-             summary.plot(cells, out / "compare.png", title)]  # fmt: skip
+             summary.plot(cells, out / "compare.png", title, _shared_target(runs))]  # fmt: skip
     return Comparison([r.run_id for r in runs], keys, summary.summary_rows(cells), files)

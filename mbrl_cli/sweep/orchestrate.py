@@ -279,7 +279,9 @@ class Sweep:
         folder = self.parent.scratch_dir()
         uris = {
             "csv": self.parent.log_file(summary.write_csv(table, folder / "summary.csv")),
-            "png": self.parent.log_file(summary.plot(table, folder / "summary.png", title)),
+            "png": self.parent.log_file(
+                summary.plot(table, folder / "summary.png", title, self.base.target_return)
+            ),
         }
         failed = sum(r.status == FAILED for r in results)
         killed = sum(r.status == KILLED for r in results)

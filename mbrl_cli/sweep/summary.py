@@ -183,9 +183,9 @@ def _numeric(values: list[str]) -> bool:
     return True
 
 
-def plot(cells: list[CellSummary], path: Path, title: str) -> Path:
+def plot(cells: list[CellSummary], path: Path, title: str, target: float | None = None) -> Path:
     """Return against the first numeric swept key, one line per setting of the others
-    (e.g. value on / off); a bar per cell when no key is numeric."""
+    (e.g. value on / off); a bar per cell when no key is numeric. Seeds are dots."""
     from mbrl_cli.plots import Point, sweep_plot
 
     keys = list(cells[0].group) if cells else []
@@ -195,5 +195,8 @@ def plot(cells: list[CellSummary], path: Path, title: str) -> Path:
         others = {k: v for k, v in cell.group.items() if k != x_key}
         x = float(cell.group[x_key]) if x_key else _cell_text(cell.group)
         ret = cell.final_return
-        lines[_cell_text(others) if x_key else RETURN].append((x, ret.mean, ret.low, ret.high))
-    return sweep_plot(dict(lines), x_key, RETURN, path, title)
+        seeds = [t.final_return for t in cell.finished if t.final_return is not None]
+        lines[_cell_text(others) if x_key else RETURN].append(
+            (x, ret.mean, ret.low, ret.high, seeds)
+        )
+    return sweep_plot(dict(lines), x_key, RETURN, path, title, target)
