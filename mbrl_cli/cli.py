@@ -278,7 +278,8 @@ def reproduce(
 ) -> None:
     """Re-run a logged run into a new one and compare every metric (timings aside).
 
-    Exit 0 when all are identical, 1 when any differs (listed)."""
+    Exit 0 when all are identical, 1 when any differs (listed).
+    Example: `mbrl reproduce 1b7f52`."""
     from mbrl_cli.console import stderr
     from mbrl_cli.pipeline import launch
     from mbrl_cli.tracking.compare import metric_differences, run_tree_metrics
@@ -313,30 +314,37 @@ STAGE_COMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
     "collect": (
         ("dataset", "model", "actor"),
         "Gather real episodes (collect.steps) with collect.policy into artifact `dataset`.\n\n"
-        "--dataset appends to earlier episodes; --model (planner) or --actor act.",
+        "--dataset appends to earlier episodes; --model (planner) or --actor act.\n\n"
+        "Example: `mbrl collect pendulum-pets collect.policy=random collect.steps=2000`.",
     ),
     "fit-model": (
         ("dataset", "model"),
-        "Fit a world model (model.kind) on --dataset into artifact `model`; --model continues.",
+        "Fit a world model (model.kind) on --dataset into artifact `model`; --model continues."
+        "\n\nExample: `mbrl fit-model pendulum-pets --dataset runs:/RUN_ID/dataset`.",
     ),
     "dream": (
         ("model", "dataset", "actor"),
         "Dream from real start states: open-loop error vs k, imagined data, throughput.\n\n"
-        "With --actor and dream.policy=actor, the actor acts in the saved imagined episodes.",
+        "With --actor and dream.policy=actor, the actor acts in the saved imagined episodes.\n\n"
+        "Example: `mbrl dream pendulum-pets --model runs:/ID/model --dataset runs:/ID2/dataset`.",
     ),
     "train-actor": (
         ("model", "dataset", "actor"),
-        "Train an actor-critic in imagination (actor.*) into artifact `actor`.",
+        "Train an actor-critic in imagination (actor.*) into artifact `actor`.\n\n"
+        "Example: `mbrl train-actor pendulum-dreamer --model runs:/ID/model "
+        "--dataset runs:/ID2/dataset`.",
     ),
     "plan": (
         ("model", "actor"),
         "Act in the real env by planning (plan.*) in --model's latent space; --actor adds its "
-        "critic as the value and its policy as the prior.",
+        "critic as the value and its policy as the prior.\n\n"
+        "Example: `mbrl plan pendulum-pets --model runs:/RUN_ID/model plan.horizon=10`.",
     ),
     "evaluate": (
         ("actor", "model"),
         "Real returns of a policy over evaluate.episodes fixed seeds.\n\n"
-        "--actor evaluates that actor; --model plans with that model; else evaluate.policy.",
+        "--actor evaluates that actor; --model plans with that model; else evaluate.policy.\n\n"
+        "Example: `mbrl evaluate pendulum-pets --model models:/MODEL_ID evaluate.episodes=10`.",
     ),
 }
 
@@ -393,7 +401,7 @@ for _stage, (_inputs, _doc) in STAGE_COMMANDS.items():
 
 @app.command()
 def presets() -> None:
-    """List the bundled presets, one line each."""
+    """List the bundled presets, one line each. Example: `mbrl presets`."""
     from mbrl_cli.config import list_presets
 
     for preset in list_presets():
@@ -490,7 +498,7 @@ def list_runs(
     tracking_uri: TrackingUriOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """List recent runs: id, status, preset, key metrics (`mbrl runs --limit 5`)."""
+    """List recent runs: id, status, preset, key metrics. Example: `mbrl runs --limit 5`."""
     from mbrl_cli.tracking import tags as tag
 
     records = _with_store(tracking_uri, lambda store: store.recent_runs(experiment, limit))
@@ -533,7 +541,9 @@ def ui(
     port: Annotated[int, typer.Option(min=1, max=65535, help="Port on 127.0.0.1.")] = 5000,
     tracking_uri: TrackingUriOpt = None,
 ) -> None:
-    """Start the MLflow UI on the store (default runs/mlflow.db), on 127.0.0.1."""
+    """Start the MLflow UI on the store (default runs/mlflow.db), on 127.0.0.1.
+
+    Example: `mbrl ui --port 5001`."""
     import subprocess
 
     from mbrl_cli.tracking.store import default_tracking_uri
@@ -564,7 +574,8 @@ def doctor(tracking_uri: TrackingUriOpt = None) -> None:
     """Check the install, with a fix for each failure (exit 1 if any fails).
 
     torch and its device, a MuJoCo 64x64 render (which GL backend), gymnasium-robotics, a
-    writable tracking store, two-run determinism."""
+    writable tracking store, two-run determinism.
+    Example: `mbrl doctor --tracking-uri http://mlflow.lab:5000`."""
     from mbrl_cli.console import checks_table
     from mbrl_cli.doctor import run_checks
 
@@ -598,7 +609,7 @@ def config_show(preset: PresetArg, overrides: OverridesArg = None) -> None:
 
 @config_app.command("schema")
 def config_schema() -> None:
-    """Print the JSON schema of the run config."""
+    """Print the JSON schema of the run config. Example: `mbrl config schema > schema.json`."""
     from mbrl_cli.config import RunConfig
 
     typer.echo(json.dumps(RunConfig.model_json_schema(), indent=2))

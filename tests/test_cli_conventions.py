@@ -60,7 +60,14 @@ def test_help_shows_no_type_after_flags_and_an_example() -> None:
         text = CliRunner().invoke(app, command, terminal_width=100).output
         assert "<bool>" not in text, command
     run_help = CliRunner().invoke(app, ["run", "--help"], terminal_width=100).output
-    assert "--dry-run" in run_help and "--tag" in run_help and "Example:" in run_help
+    assert "--dry-run" in run_help and "--tag" in run_help
+    import typer
+
+    group = typer.main.get_command(app)
+    commands = [n for n in group.commands if n != "config"] + ["config show", "config schema"]
+    for name in commands:
+        text = CliRunner().invoke(app, [*name.split(), "--help"], terminal_width=100).output
+        assert "Example:" in text, name
 
 
 def test_shell_completion_offers_commands_and_presets() -> None:
