@@ -436,6 +436,24 @@ def sweep(
             "--dry-run", help="List the grid's trials (each config checked) and stop: no run."
         ),
     ] = False,
+    search: Annotated[
+        str | None,
+        typer.Option(
+            help="optuna (TPE) or random: sample the keys given as range(a,b), int(a,b), "
+            "uniform(a,b), loguniform(a,b) or choice(v1,...) instead of a grid."
+        ),
+    ] = None,
+    trials: Annotated[
+        int, typer.Option(min=1, help="--search: how many points (each runs every seed).")
+    ] = 10,
+    objective: Annotated[
+        str, typer.Option(help="--search: the trial metric to optimize (mean over seeds).")
+    ] = "final/eval_return_mean",
+    direction: Annotated[str, typer.Option(help="--search: maximize or minimize.")] = "maximize",
+    resume: Annotated[
+        str | None,
+        typer.Option(help="--search: continue this killed search sweep (same words)."),
+    ] = None,
 ) -> None:
     """Run a grid of overrides as child runs of one sweep run, then summarize each cell.
 
@@ -445,6 +463,12 @@ def sweep(
     Example: `mbrl sweep pendulum-offline plan.horizon=3,10 plan.use_value=true,false seed=0,1`."""
     from mbrl_cli.sweep.orchestrate import Sweep, SweepPlan
 
+    if search is not None or resume is not None:
+        _search_sweep(preset, grid, search or "optuna", trials, objective, direction, resume,
+                      executor=executor, workers=workers, ray_address=ray_address,
+                      experiment=experiment, reuse=reuse, tracking_uri=tracking_uri,
+                      as_json=as_json, dry_run=dry_run)  # fmt: skip
+        return
     if dry_run:
         plan = _guard_errors(lambda: SweepPlan.make(preset, grid, workers=workers, reuse=reuse))
         typer.echo(plan.describe())
@@ -453,6 +477,34 @@ def sweep(
     def body(store: Any) -> Any:
         return Sweep(preset, grid, store, executor=executor, workers=workers,
                      ray_address=ray_address, experiment=experiment, reuse=reuse).run()  # fmt: skip
+
+    result = _with_store(tracking_uri, body)
+    typer.echo(json.dumps(result.as_json()) if as_json else result.run_id)
+    unfinished = result.failed + result.killed
+    if unfinished:
+        from mbrl_cli.console import stderr
+
+        stderr.print(f"[red]{unfinished} of {result.trials} trials did not finish[/]")
+        raise typer.Exit(min(unfinished, 100))
+
+
+def _search_sweep(preset: str, words: list[str], search: str, points: int, objective: str,
+                  direction: str, resume: str | None, *, tracking_uri: str | None,
+                  as_json: bool, dry_run: bool, **options: Any) -> None:  # fmt: skip
+    """`mbrl sweep --search`: the same sweep run and exit status, points from a sampler."""
+    from mbrl_cli.sweep.search import SearchSweep, describe_search
+
+    if dry_run:
+        plan = _guard_errors(
+            lambda: describe_search(preset, words, search, points, objective, direction)
+        )
+        typer.echo(plan)
+        return
+
+    def body(store: Any) -> Any:
+        return SearchSweep(preset, words, store, search=search, trials=points,
+                           objective=objective, direction=direction, resume=resume,
+                           **options).run()  # fmt: skip
 
     result = _with_store(tracking_uri, body)
     typer.echo(json.dumps(result.as_json()) if as_json else result.run_id)

@@ -8,6 +8,7 @@ never starts a process: its FAILED run holds the message); the others go on.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -153,9 +154,26 @@ class Sweep:
 
     # -- running ----------------------------------------------------------------------
     def run(self) -> SweepResult:
-        from mbrl_cli.console import stderr
+        self._open_parent({})
+        trials = self._valid_trials(range(len(self.cells)))
+        self._announce(len(self.cells))
+        try:
+            with progress_bar("sweep", total=len(trials), unit="trials") as self._bar:
+                self._execute(trials)
+        except KeyboardInterrupt:
+            self._interrupted()
+            raise
+        finally:
+            self.executor.close()
+        return self._finish()
+
+    def _open_parent(self, extra: dict[str, object], reopen: str | None = None) -> None:
+        """The sweep's own run (or, resuming a search, the one it had), with its params."""
         from mbrl_cli.pipeline.provenance import run_tags
 
+        if reopen is not None:
+            self.parent = self.store.reopen_run(reopen, f"sweep-{Path(self.preset).stem}")
+            return
         tags = {**run_tags(self.base, Path(self.preset).stem), tag.KIND: tag.SWEEP,
                 tag.SWEEP_GRID: " ".join(self.words)}  # fmt: skip
         self.parent = self.store.start_run(
@@ -171,33 +189,42 @@ class Sweep:
                 "sweep.threads_per_trial": self.threads,
                 "sweep.trials": len(self.cells),
                 "sweep.reuse": self.reuse,
+                **extra,
             }  # fmt: skip
         )
+
+    def _valid_trials(self, indices: Iterable[int]) -> list[Trial]:
+        """The trials to start; one whose config is invalid is recorded FAILED instead."""
         trials = []
-        for index, cell in enumerate(self.cells):
+        for index in indices:
+            cell = self.cells[index]
             problem = self.plan.invalid(cell)
             if problem is not None:
                 self._record(index, cell, FAILED, problem)
                 continue
             trials.append(Trial(index, cell, self._args(index, cell), self.threads))
+        return trials
+
+    def _announce(self, count: int) -> None:
+        from mbrl_cli.console import stderr
+
+        assert self.parent is not None
         stderr.print(
-            f"sweep {self.parent.run_id}: {len(self.cells)} trials, {self.executor.name} "
+            f"sweep {self.parent.run_id}: {count} trials, {self.executor.name} "
             f"executor, {self.workers} at a time x {self.threads} threads", highlight=False,
         )  # fmt: skip
-        try:
-            with progress_bar("sweep", total=len(trials), unit="trials") as self._bar:
-                if self.reuse and len(trials) > 1:  # the first fills the stage cache
-                    self.executor.run(trials[:1], self._on_done)
-                    trials = trials[1:]
-                self.executor.run(trials, self._on_done)
-        except KeyboardInterrupt:
-            self.executor.stop()
-            self._mark_unfinished_killed()
-            self.parent.finish(KILLED)
-            raise
-        finally:
-            self.executor.close()
-        return self._finish()
+
+    def _execute(self, trials: list[Trial]) -> None:
+        if self.reuse and len(trials) > 1:  # the first fills the stage cache for the rest
+            self.executor.run(trials[:1], self._on_done)
+            trials = trials[1:]
+        self.executor.run(trials, self._on_done)
+
+    def _interrupted(self) -> None:
+        assert self.parent is not None
+        self.executor.stop()
+        self._mark_unfinished_killed()
+        self.parent.finish(KILLED)
 
     def _args(self, index: int, cell: Cell) -> tuple[str, ...]:
         assert self.parent is not None
@@ -264,6 +291,9 @@ class Sweep:
                 self.store.set_status(run.run_id, KILLED)
 
     # -- summary ----------------------------------------------------------------------
+    def _grid_text(self) -> str:
+        return " ".join(f"{a.key}={','.join(a.values)}" for a in self.plan.axes)
+
     def _finish(self) -> SweepResult:
         assert self.parent is not None
         runs = self._trial_runs()
@@ -273,8 +303,7 @@ class Sweep:
             if i in runs
         ]
         table = summary.summarize(results)
-        grid = " ".join(f"{a.key}={','.join(a.values)}" for a in self.plan.axes)
-        title = f"sweep {self.parent.run_id[:8]} of {Path(self.preset).stem}: {grid}"
+        title = f"sweep {self.parent.run_id[:8]} of {Path(self.preset).stem}: {self._grid_text()}"
         summary.print_table(title, table)
         folder = self.parent.scratch_dir()
         uris = {
