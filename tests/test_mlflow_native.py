@@ -34,6 +34,12 @@ def test_dataset_inputs_logged_model_and_system_metrics(cli, client, monkeypatch
     model = client.get_logged_model(model_uri.removeprefix("models:/"))
     assert model.source_run_id == children["fit-model"].info.run_id
     assert model.model_type == "mbrl-world-model" and str(model.status).endswith("READY")
+    # params: the sections the runs read, not the whole schema (config.yaml has it all)
+    params = client.get_run(summary["run_id"]).data.params
+    assert {"plan.horizon", "model.mlp.ensemble", "collect.steps", "env.id", "seed"} <= set(params)
+    assert not [k for k in params if k.startswith(("actor.", "dream.", "model.tdmpc."))]
+    fit_params = children["fit-model"].data.params
+    assert "model.lr" in fit_params and not [k for k in fit_params if k.startswith("plan.")]
     # system metrics on the pipeline run
     metrics = client.get_run(summary["run_id"]).data.metrics
     assert "system/cpu_utilization_percentage" in metrics

@@ -144,7 +144,9 @@ class Runner:
     def run_pipeline(self, pipeline: Pipeline) -> RunResult:
         self.budget = TimeBudget(self.store)
         with self.budget.spend("tracking"):  # provenance (git, code digest) and MLflow
-            root = self.runs.open_pipeline(self.launch.run_name or pipeline.name)
+            root = self.runs.open_pipeline(
+                self.launch.run_name or pipeline.name, pipeline.stage_names()
+            )
         self._checkpoints = self.store.checkpoint_dir(root.run_id)
         self._writer = WriterLock(self._checkpoints)
         self._writer.acquire(root.run_id)  # a new run: nobody else holds it

@@ -4,13 +4,37 @@ ended exactly once."""
 
 from __future__ import annotations
 
-from mbrl_cli.config import flatten_config
+from typing import Any
+
+from mbrl_cli.config import RunConfig, flatten_config
 from mbrl_cli.config.resolve import config_yaml
 from mbrl_cli.pipeline.launch import Launch
 from mbrl_cli.pipeline.provenance import run_tags
 from mbrl_cli.tracking import RunLog, TrackingStore
 from mbrl_cli.tracking import tags as tag
 from mbrl_cli.tracking.store import FAILED, KILLED
+
+PIPELINE_SECTIONS = ("env", "loop", "checkpoint", "inputs")  # read by every pipeline
+STAGE_SECTIONS = ("env", "inputs")  # read by every stage
+
+
+def read_params(config: RunConfig, stages: list[str], always: tuple[str, ...]) -> dict[str, Any]:
+    """The params of a run: the top-level values and the config sections its stages read
+    (each stage declares them), not the whole schema; `config.yaml` keeps all of it. The
+    description is the run's note, not a param column."""
+    from mbrl_cli.stages import STAGES
+
+    sections = set(always) | {s for name in stages for s in STAGES[name].reads(config)}
+    # of the model's kind-specific settings, only its own kind's (model.tdmpc.* for tdmpc)
+    other_kinds = {f"model.{k}." for k in ("mlp", "tdmpc", "rssm") if k != config.model.kind}
+    flat = flatten_config(config)
+    flat.pop("description", None)
+    return {
+        k: v
+        for k, v in flat.items()
+        if ("." not in k or k.split(".", 1)[0] in sections)
+        and not any(k.startswith(prefix) for prefix in other_kinds)
+    }
 
 
 class RunBook:
@@ -21,14 +45,18 @@ class RunBook:
         self.root: RunLog | None = None
         self.stages: dict[str, RunLog] = {}
 
-    def open_pipeline(self, name: str) -> RunLog:
-        self.root = self._open(name, {tag.KIND: tag.PIPELINE, **(self.launch.tags or {})})
+    def open_pipeline(self, name: str, stages: list[str]) -> RunLog:
+        self.root = self._open(
+            name, {tag.KIND: tag.PIPELINE, **(self.launch.tags or {})},
+            params=read_params(self.launch.config, stages, PIPELINE_SECTIONS),
+        )  # fmt: skip
         return self.root
 
     def open_stage_alone(self, stage: str) -> RunLog:
         self.root = self._open(
             self.launch.run_name or stage,
             {tag.KIND: tag.STAGE_RUN, tag.STAGE: stage, **(self.launch.tags or {})},
+            params=read_params(self.launch.config, [stage], STAGE_SECTIONS),
         )
         self.stages[stage] = self.root
         return self.root
@@ -46,8 +74,9 @@ class RunBook:
         """The stage's run, nested under the pipeline's, opened on its first use."""
         if stage not in self.stages:
             self.stages[stage] = self._open(
-                stage, {tag.KIND: tag.STAGE_RUN, tag.STAGE: stage}, parent=self.root
-            )
+                stage, {tag.KIND: tag.STAGE_RUN, tag.STAGE: stage}, parent=self.root,
+                params=read_params(self.launch.config, [stage], STAGE_SECTIONS),
+            )  # fmt: skip
         return self.stages[stage]
 
     @property
@@ -72,7 +101,14 @@ class RunBook:
         for run in self.all():
             run.finish(status)
 
-    def _open(self, name: str, extra_tags: dict[str, str], parent: RunLog | None = None) -> RunLog:
+    def _open(
+        self,
+        name: str,
+        extra_tags: dict[str, str],
+        parent: RunLog | None = None,
+        *,
+        params: dict[str, Any],
+    ) -> RunLog:
         launch = self.launch
         tags = {**run_tags(launch.config, launch.preset), **extra_tags}
         tags.update({
@@ -87,9 +123,6 @@ class RunBook:
             tags[tag.PARENT] = launch.parent_run_id
         run = self.store.start_run(self.experiment_id, name, parent=parent, tags=tags)
         try:
-            # the description is the run's note, not a param column
-            params = flatten_config(launch.config)
-            params.pop("description", None)
             run.log_params(params)
             run.log_text(config_yaml(launch.config), "config.yaml")
         except BaseException as exc:  # not yet known to the engine: end it here
