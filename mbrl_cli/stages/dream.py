@@ -162,7 +162,8 @@ def dream(ctx: StageContext) -> None:
     if horizon < 1:
         raise UserError(f"dream.context: episodes of {longest} steps leave no open-loop step")
     model.eval()
-    with torch.no_grad():
+    # three parts: open-loop errors, imagined episodes, the throughput of parallel dreams
+    with torch.no_grad(), ctx.progress("dream", total=3, unit="parts") as bar:
         sampler = SequenceSampler(dataset, context - 1 + horizon, ctx.device)
         batch = sampler.sample(cfg.start_states, ctx.state.rng)
         errors, reward_errors, latents = open_loop_errors(model, batch, context, horizon, pixels)
@@ -179,6 +180,7 @@ def dream(ctx: StageContext) -> None:
                 save_gif(frames, ctx.log.scratch_dir() / "dream_vs_real.gif", 10), "videos"
             )
 
+        bar.advance()
         starts = SequenceSampler(dataset, 1, ctx.device)
         if cfg.imagined_episodes:
             first = starts.sample(cfg.imagined_episodes, ctx.state.rng)["obs"][:, 0]
@@ -187,8 +189,10 @@ def dream(ctx: StageContext) -> None:
             else:
                 act = random_actions(ctx.state.rng, model.action_dim)
             ctx.produce("imagined", imagine_dataset(model, first, horizon, act))
+        bar.advance()
         parallel = starts.sample(cfg.parallel, ctx.state.rng)["obs"][:, 0]
         rate = dream_throughput(model, parallel, horizon, ctx.state.rng)
+        bar.advance()
     ctx.log.metrics(
         {
             "dream/transitions_per_s": rate,
