@@ -116,7 +116,7 @@ def test_every_readme_shell_block_runs(block: str, user_folder) -> None:
         # .ci/run installs and runs the tests itself; its main job is the tour's first line,
         # which runs there: check it is the same command rather than run it twice
         main_job = block.splitlines()[0].split("&&", 1)[1].split("#")[0].strip()
-        assert any(b.splitlines()[0].split("#")[0].strip() == main_job for b in BLOCKS[1:])
+        assert any(b.splitlines()[0].split("#")[0].strip() == main_job for _, b in BLOCKS[1:])
         return
     done = subprocess.run(["bash", "-euo", "pipefail", "-c", block], cwd=work, env=env,
                           capture_output=True, text=True, timeout=900)  # fmt: skip
