@@ -9,7 +9,7 @@ never starts a process: its FAILED run holds the message); the others go on.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from mbrl_cli.config.resolve import parse_override
@@ -215,9 +215,19 @@ class Sweep:
         )  # fmt: skip
 
     def _execute(self, trials: list[Trial]) -> None:
-        if self.reuse and len(trials) > 1:  # the first fills the stage cache for the rest
-            self.executor.run(trials[:1], self._on_done)
-            trials = trials[1:]
+        """With the stage cache, the first trial of each seed runs first (the stages before
+        planning depend on the seed), so the others reuse what it made; one such trial
+        alone gets every worker's threads instead of leaving cores idle."""
+        if self.reuse and len(trials) > 1:
+            firsts: dict[str | None, Trial] = {}
+            for trial in trials:
+                firsts.setdefault(trial.cell.seed, trial)
+            leaders = list(firsts.values())
+            if len(leaders) == 1:
+                leaders = [replace(leaders[0], threads=self.threads * self.workers)]
+            self.executor.run(leaders, self._on_done)
+            led = {t.index for t in leaders}
+            trials = [t for t in trials if t.index not in led]
         self.executor.run(trials, self._on_done)
 
     def _interrupted(self) -> None:
