@@ -478,7 +478,11 @@ def sweep(
         return Sweep(preset, grid, store, executor=executor, workers=workers,
                      ray_address=ray_address, experiment=experiment, reuse=reuse).run()  # fmt: skip
 
-    result = _with_store(tracking_uri, body)
+    _report_sweep(_with_store(tracking_uri, body), as_json)
+
+
+def _report_sweep(result: Any, as_json: bool) -> None:
+    """The sweep run's id (or its JSON); exit status: how many trials did not finish."""
     typer.echo(json.dumps(result.as_json()) if as_json else result.run_id)
     unfinished = result.failed + result.killed
     if unfinished:
@@ -506,14 +510,7 @@ def _search_sweep(preset: str, words: list[str], search: str, points: int, objec
                            objective=objective, direction=direction, resume=resume,
                            **options).run()  # fmt: skip
 
-    result = _with_store(tracking_uri, body)
-    typer.echo(json.dumps(result.as_json()) if as_json else result.run_id)
-    unfinished = result.failed + result.killed
-    if unfinished:
-        from mbrl_cli.console import stderr
-
-        stderr.print(f"[red]{unfinished} of {result.trials} trials did not finish[/]")
-        raise typer.Exit(min(unfinished, 100))
+    _report_sweep(_with_store(tracking_uri, body), as_json)
 
 
 @app.command()

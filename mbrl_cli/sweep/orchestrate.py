@@ -8,7 +8,7 @@ never starts a process: its FAILED run holds the message); the others go on.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -157,9 +157,14 @@ class Sweep:
         self._open_parent({})
         trials = self._valid_trials(range(len(self.cells)))
         self._announce(len(self.cells))
+        return self._drive("sweep", len(trials), lambda: self._execute(trials))
+
+    def _drive(self, label: str, total: int, body: Callable[[], None]) -> SweepResult:
+        """Runs `body` under a bar of `total` trials; Ctrl-C marks what did not finish
+        KILLED; the executor is closed either way; then the summary."""
         try:
-            with progress_bar("sweep", total=len(trials), unit="trials") as self._bar:
-                self._execute(trials)
+            with progress_bar(label, total=total, unit="trials") as self._bar:
+                body()
         except KeyboardInterrupt:
             self._interrupted()
             raise

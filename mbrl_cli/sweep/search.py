@@ -189,25 +189,15 @@ class SearchSweep(Sweep):
             study.tell(stale.number, state=optuna.trial.TrialState.FAIL)  # killed mid-point
         done = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
         self._announce((self.points - done) * len(self.repeats))
-        try:
-            with self._progress(done) as self._bar:
-                while done < self.points:
-                    self._point(study)
-                    done = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
-                    if len(study.trials) >= 3 * self.points:
-                        break  # a space whose points keep failing: stop, say so below
-        except KeyboardInterrupt:
-            self._interrupted()
-            raise
-        finally:
-            self.executor.close()
-        return self._finish()
 
-    def _progress(self, done: int) -> Any:
-        from mbrl_cli.console import progress_bar
+        def points() -> None:
+            finished = done
+            while finished < self.points and len(study.trials) < 3 * self.points:
+                # (a space whose points keep failing stops at 3x the points asked for)
+                self._point(study)
+                finished = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
 
-        return progress_bar("search", total=(self.points - done) * len(self.repeats),
-                            unit="trials")  # fmt: skip
+        return self._drive("search", (self.points - done) * len(self.repeats), points)
 
     def _point(self, study: Any) -> None:
         """One proposed point: its trials, then its objective told to the study."""
