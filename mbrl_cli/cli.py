@@ -664,14 +664,33 @@ def config_schema() -> None:
     typer.echo(json.dumps(RunConfig.model_json_schema(), indent=2))
 
 
-def _terminated(signum: int, frame: object) -> None:
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one stop is enough: let the runs end
-    raise KeyboardInterrupt  # a scheduler's stop (SIGTERM) ends runs as Ctrl-C does
+def _inside_import(frame: Any) -> bool:
+    """Whether the main thread stopped inside importlib: an exception raised there can leave
+    the global import lock held, and any other thread that imports (MLflow's system-metrics
+    monitor does, every sample) then blocks forever, and the run's stop with it."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _stop_requested(signum: int, frame: Any) -> None:
+    """Ctrl-C (SIGINT) and a scheduler's stop (SIGTERM: timeout, docker stop, Slurm
+    preemption) end the runs KILLED, through a KeyboardInterrupt raised where it is safe."""
+    if _inside_import(frame):  # ask again in a moment, once the import is done
+        import threading
+
+        threading.Timer(0.05, os.kill, (os.getpid(), signum)).start()
+        return
+    if signum == signal.SIGTERM:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one stop is enough: let the runs end
+    raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> Any:
     # Ctrl-C must reach the runs (KILLED) even when a parent started us with SIGINT ignored;
-    # SIGTERM (timeout, docker stop, Slurm preemption) too, or they would stay RUNNING.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, _terminated)
+    # SIGTERM too, or they would stay RUNNING.
+    signal.signal(signal.SIGINT, _stop_requested)
+    signal.signal(signal.SIGTERM, _stop_requested)
     return app(args=argv if argv is not None else sys.argv[1:], prog_name="mbrl")

@@ -257,3 +257,18 @@ def test_runs_carry_mlflows_note_and_source_and_monotone_fit_curves(cli, client)
     fit = next(c for c in _children(client, parent) if c.data.tags["mbrl.stage"] == "fit-model")
     steps = [m.step for m in client.get_metric_history(fit.info.run_id, "model/epoch_val_loss")]
     assert len(steps) > 3 and steps == sorted(steps) and len(set(steps)) == len(steps)
+
+
+def test_a_stop_inside_an_import_waits_for_the_import_to_finish(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """A KeyboardInterrupt raised inside importlib can leave the import lock held and hang
+    the run's stop (MLflow's monitor thread imports): the handler must ask again later."""
+    from mbrl_cli.cli import _inside_import
+
+    (tmp_path / "frame_during_import.py").write_text("import sys\nFRAME = sys._getframe()\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import frame_during_import
+
+    assert _inside_import(frame_during_import.FRAME)
+    assert not _inside_import(sys._getframe())

@@ -14,6 +14,7 @@ import os
 import shutil
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -409,7 +410,13 @@ class TrackingStore:
         except Exception as exc:  # e.g. psutil missing: the run goes on without them
             logging.getLogger(__name__).warning("no system metrics: %s", cause(exc))
             return lambda: None
-        return monitor.finish
+
+        def stop() -> None:  # bounded: a monitor stuck in a store call must not hold the run
+            stopping = threading.Thread(target=monitor.finish, daemon=True)
+            stopping.start()
+            stopping.join(timeout=15)
+
+        return stop
 
     def run_status(self, run_id: str) -> str:
         return self.get_run(run_id).status
