@@ -13,8 +13,17 @@ import urllib.request
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-# A fixed thread count: runs in one test session compute alike, whatever else is running.
-os.environ.setdefault("OMP_NUM_THREADS", str(len(os.sched_getaffinity(0))))
+# A fixed thread count: runs in one test session compute alike, whatever else is running;
+# the test workers (pytest-xdist, -n in pyproject) share the cores rather than each taking all.
+# The workers inherit the controller's environment: what the user set is remembered apart
+# from what this file sets, or each worker would take every core.
+_USER_THREADS = os.environ.setdefault(
+    "MBRL_TESTS_USER_THREADS", os.environ.get("OMP_NUM_THREADS", "")
+)
+_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+os.environ["OMP_NUM_THREADS"] = _USER_THREADS or str(
+    max(1, len(os.sched_getaffinity(0)) // _WORKERS)
+)
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 import pytest  # noqa: E402

@@ -165,4 +165,5 @@ def test_a_bare_intact_model_file_is_used_and_said_to_carry_no_digest(
                  "plan.samples=16", "plan.elites=2", "plan.iterations=1", "plan.horizon=2",
                  "env.max_episode_steps=5", "--model", str(bare))  # fmt: skip
     assert result.exit_code == 0, result.output
-    assert f"--model {bare} carries no digest" in " ".join(result.stderr.split())
+    # the terminal may wrap a long path anywhere, even inside a word
+    assert f"--model{bare}carriesnodigest" in "".join(result.stderr.split())

@@ -37,8 +37,10 @@ def test_omp_num_threads_decides_when_set(monkeypatch) -> None:
 def test_runs_sharing_the_cores_each_get_their_share(monkeypatch, another_run) -> None:
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     monkeypatch.setattr(threads, "usable_cores", lambda: 4)
-    assert another_run.pid in threads.other_mbrl_runs()
-    assert threads.plan_threads().threads == 4 // (len(threads.other_mbrl_runs()) + 1)
+    others = threads.other_mbrl_runs()  # the other test worker may start and end runs too
+    assert another_run.pid in others
+    monkeypatch.setattr(threads, "other_mbrl_runs", lambda: others)
+    assert threads.plan_threads().threads == 4 // (len(others) + 1)
     monkeypatch.setattr(threads, "other_mbrl_runs", lambda: [])
     assert threads.plan_threads().threads == 4
 
