@@ -165,8 +165,8 @@ def test_a_checkpoint_renamed_but_never_pointed_at_is_replaced(tmp_path) -> None
     orphan.mkdir()
     (orphan / "half.bin").write_bytes(b"left by a killed writer")
     state.env_steps = 20
-    folder = write_checkpoint(tmp_path, state, Position(2), metric_counts={}, last_metrics={})
-    assert folder == orphan and not (orphan / "half.bin").exists()
+    written = write_checkpoint(tmp_path, state, Position(2), metric_counts={}, last_metrics={})
+    assert written.folder == orphan and not (orphan / "half.bin").exists()
     assert load_checkpoint(latest_checkpoint(tmp_path), "cpu").state.env_steps == 20
 
 
@@ -178,11 +178,45 @@ def test_a_tampered_pipeline_checkpoint_is_refused(tmp_path) -> None:
 
     state = LoopState.fresh(0)
     state.produce("dataset", linear_episodes(2, 10), "collect")
-    folder = write_checkpoint(tmp_path, state, Position(), metric_counts={}, last_metrics={})
-    npz = folder / "artifacts" / "dataset" / "episodes.npz"
-    npz.write_bytes(npz.read_bytes()[:-10])
+    written = write_checkpoint(tmp_path, state, Position(), metric_counts={}, last_metrics={})
+    (chunk,) = (tmp_path / "chunks").glob("*.npz")
+    chunk.write_bytes(chunk.read_bytes()[:-10])
     with pytest.raises(UserError, match="digest"):
-        load_checkpoint(folder, "cpu")
+        load_checkpoint(written.folder, "cpu")
+
+
+def test_a_second_checkpoint_writes_only_the_new_episodes(tmp_path) -> None:
+    """The replay is copied append-only: a checkpoint adds one chunk with the episodes new
+    since the last one, leaves the older chunks as they were, and a resumed run goes on
+    appending to the same chunks."""
+    import numpy as np
+
+    from mbrl_cli.loop.state import LoopState
+    from mbrl_cli.pipeline.checkpoint import Position, write_checkpoint
+    from tests.systems import linear_episodes
+
+    state = LoopState.fresh(0)
+    replay = linear_episodes(2, 10)
+    state.produce("dataset", replay, "collect")
+    first = write_checkpoint(tmp_path, state, Position(1), metric_counts={}, last_metrics={})
+    (old_chunk,) = (tmp_path / "chunks").glob("*.npz")
+    before = old_chunk.stat()
+    replay.extend(linear_episodes(3, 10, seed=1))
+    second = write_checkpoint(tmp_path, state, Position(2), metric_counts={}, last_metrics={})
+    new_chunks = [p for p in second.new_files if p.parent.name == "chunks"]
+    assert len(new_chunks) == 1 and new_chunks[0] != old_chunk
+    assert old_chunk in first.new_files and old_chunk not in second.new_files
+    assert old_chunk.stat().st_mtime_ns == before.st_mtime_ns  # not rewritten
+    restored = load_checkpoint(second.folder, "cpu").state.artifacts["dataset"]
+    assert len(restored) == 5
+    assert all(np.array_equal(a["observations"], b["observations"])
+               for a, b in zip(restored, replay, strict=True))  # fmt: skip
+    restored.extend(linear_episodes(1, 10, seed=2))  # the resumed run collects on
+    state.artifacts["dataset"] = restored
+    third = write_checkpoint(tmp_path, state, Position(3), metric_counts={}, last_metrics={})
+    assert len([p for p in third.new_files if p.parent.name == "chunks"]) == 1
+    assert len(list((tmp_path / "chunks").glob("*.npz"))) == 3
+    assert len(load_checkpoint(third.folder, "cpu").state.artifacts["dataset"]) == 6
 
 
 def test_disk_full_while_writing_an_artifact_fails_cleanly(cli, client, monkeypatch) -> None:
@@ -316,3 +350,43 @@ def test_scratch_folders_of_killed_processes_are_removed_by_the_next_store(track
     TrackingStore(tracking_uri).close()
     assert not left.exists() and alive.exists()
     alive.rmdir()
+
+
+def test_a_run_killed_on_one_machine_resumes_on_another_through_the_server(
+    mlflow_server: str, tmp_path: Path
+) -> None:
+    """Checkpoints go to the tracking server's artifact store too: a second working
+    directory with no checkpoint files of its own (another node) resumes the killed run
+    from there, to the same metrics as a run never stopped."""
+    from mlflow.tracking import MlflowClient
+
+    node_a, node_b = tmp_path / "node-a", tmp_path / "node-b"
+    node_a.mkdir()
+    node_b.mkdir()
+    args = ("run", "quickstart", *RESUMABLE, "--experiment", "moving")
+    reference = _mbrl(*args, uri=mlflow_server, cwd=node_b)
+    victim = _mbrl(*args, uri=mlflow_server, cwd=node_a)
+    client = MlflowClient(mlflow_server)
+    deadline = time.monotonic() + 240
+    while True:
+        assert victim.poll() is None, victim.stderr.read()[-2000:] if victim.stderr else ""
+        assert time.monotonic() < deadline
+        marked = [r for e in client.search_experiments() for r in client.search_runs(
+            [e.experiment_id], "tags.`mbrl.last_checkpoint` LIKE 'ckpt-000002%'")]  # fmt: skip
+        if marked:
+            break
+        time.sleep(0.2)
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    killed = marked[0].info.run_id
+    reference_id = _finish(reference)
+    assert not (node_b / "runs" / "checkpoints" / killed).exists()
+    assert _finish(_mbrl("run", "--resume", killed, uri=mlflow_server, cwd=node_b)) == killed
+    store = TrackingStore(mlflow_server)
+    assert store.run_status(killed) == "FINISHED"
+    assert store.get_run(killed).tags["mbrl.resumed_from"].startswith("ckpt-")
+    assert (
+        metric_differences(run_tree_metrics(store, reference_id), run_tree_metrics(store, killed))
+        == []
+    )
+    assert "checkpoint" not in {a.path for a in client.list_artifacts(killed)}  # done: removed

@@ -8,17 +8,33 @@ per-transition arrays (`actions`, `rewards`, `terminated`, `truncated`, `success
 
 from __future__ import annotations
 
+import secrets
 from collections.abc import Iterator
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from mbrl_cli.data.digests import locate_verified, write_meta
+from mbrl_cli.data.digests import file_digest, locate_verified, write_meta
 from mbrl_cli.errors import UserError, cause
 
 FILE_NAME = "episodes.npz"
 PER_OBS = ("observations", "states", "goals", "achieved", "latents")
 PER_TRANSITION = ("actions", "rewards", "terminated", "truncated", "successes")
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One file of an append-only copy of episodes: `count` episodes from `start` on."""
+
+    file: str
+    start: int
+    count: int
+    sha256: str
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
 
 
 class Episodes:
@@ -29,6 +45,10 @@ class Episodes:
     def __init__(self) -> None:
         self._episodes: list[dict[str, np.ndarray]] = []
         self._flat: dict[str, np.ndarray] | None = None
+        # the chunks this object's episodes were written to so far (`write_chunks`): being
+        # append-only, those stay true, and the next write adds only the episodes after them
+        self._chunks: list[Chunk] = []
+        self._lineage = secrets.token_hex(6)
 
     # -- building ---------------------------------------------------------------
     def add(self, episode: dict[str, np.ndarray]) -> None:
@@ -70,12 +90,41 @@ class Episodes:
 
     def flat(self) -> dict[str, np.ndarray]:
         if self._flat is None:
-            keys = self.keys
-            self._flat = {k: np.concatenate([e[k] for e in self._episodes]) for k in keys}
-            self._flat["episode_lengths"] = np.array(
-                [len(e["actions"]) for e in self._episodes], dtype=np.int64
-            )
+            self._flat = _flatten(self._episodes)
         return self._flat
+
+    # -- append-only chunks (pipeline checkpoints) --------------------------------------
+    def write_chunks(self, folder: Path) -> tuple[list[Chunk], list[Path]]:
+        """Writes the episodes added since the last call as one new chunk file in `folder`;
+        returns every chunk that holds this object's episodes, and the files just written.
+        A checkpoint so costs what was collected since the one before, not the whole buffer."""
+        done = sum(chunk.count for chunk in self._chunks)
+        if done == len(self._episodes):
+            return list(self._chunks), []
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"{self._lineage}-{done:07d}.npz"
+        np.savez(path, **_flatten(self._episodes[done:]))
+        self._chunks.append(Chunk(path.name, done, len(self._episodes) - done, file_digest(path)))
+        return list(self._chunks), [path]
+
+    @classmethod
+    def read_chunks(cls, folder: Path, chunks: list[Chunk], what: str) -> Episodes:
+        """The episodes of `chunks`, each file checked against its digest first."""
+        episodes = cls()
+        for chunk in chunks:
+            path = folder / chunk.file
+            if not path.is_file() or file_digest(path) != chunk.sha256:
+                raise UserError(f"{what}: {path} is missing or does not match its digest")
+            with np.load(path) as data:
+                arrays = {k: data[k] for k in data.files}
+            _check_layout(arrays, f"{what}: {path.name}")
+            episodes.extend(cls.from_flat(arrays))
+            if len(episodes) != chunk.start + chunk.count:
+                raise UserError(f"{what}: {path.name} does not hold episodes {chunk.start}+")
+        if chunks:  # appending goes on in the same files
+            episodes._chunks = list(chunks)
+            episodes._lineage = chunks[0].file.split("-", 1)[0]
+        return episodes
 
     # -- files --------------------------------------------------------------------
     def save(self, directory: Path) -> Path:
@@ -117,6 +166,13 @@ class Episodes:
             obs_at += steps + 1
             trans_at += steps
         return episodes
+
+
+def _flatten(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    keys = tuple(episodes[0]) if episodes else ()
+    flat = {k: np.concatenate([e[k] for e in episodes]) for k in keys}
+    flat["episode_lengths"] = np.array([len(e["actions"]) for e in episodes], dtype=np.int64)
+    return flat
 
 
 FLOAT_KEYS = ("actions", "rewards", "successes")

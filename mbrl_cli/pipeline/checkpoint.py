@@ -1,12 +1,17 @@
 """Pipeline checkpoints: everything a killed run needs to go on as if it had never stopped.
 
 A checkpoint is a folder `ckpt-<n>/` holding each in-memory artifact saved by its own
-class (replay data, model with optimizer, actor-critic with optimizers), and `state.json`:
+class (model with optimizer, actor-critic with optimizers), and `state.json`:
 loop counters, where in the pipeline to go on, the evaluation history, every RNG state
 (python, numpy global and loop generator, torch) and how many values of each metric every
 run had logged. It is written under a temporary name, fsynced, then renamed; `LATEST`
 names the newest and is itself replaced atomically, so a kill at any instant leaves the
 previous checkpoint loadable. `manifest.json` holds a sha256 per file, checked on load.
+
+Episodes (the replay) are append-only, and so is their copy: `chunks/` beside the
+checkpoints holds one file per checkpoint with the episodes that are new since the one
+before, and a checkpoint lists (with digests) the chunks that make up its episodes. A
+checkpoint so costs what changed since the last one, not the whole buffer.
 """
 
 from __future__ import annotations
@@ -17,19 +22,27 @@ import random
 import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
+from mbrl_cli.data import Episodes
 from mbrl_cli.data.digests import check_format, file_digest, format_stamp
+from mbrl_cli.data.episodes import Chunk
 from mbrl_cli.errors import UserError, cause
 from mbrl_cli.loop.state import Evaluation, LoopState
 from mbrl_cli.pipeline.artifacts import load_artifact
 
+if TYPE_CHECKING:
+    from mbrl_cli.tracking import TrackingStore
+    from mbrl_cli.tracking.store import RunLog
+
 LATEST = "LATEST"
 MANIFEST = "manifest.json"
 STATE = "state.json"
+CHUNKS = "chunks"  # the folder of episode chunks, beside the checkpoints
+CHUNK_LIST = "chunks.json"  # in a checkpoint's artifacts/<name>/: the chunks of those episodes
 
 
 @dataclass
@@ -39,6 +52,16 @@ class Position:
 
     block: int = 0
     inner: int = 0
+
+
+@dataclass
+class Written:
+    """A checkpoint just written: its folder and every file that is new with it (its own
+    and the new episode chunks), which is all a copy elsewhere needs to add."""
+
+    folder: Path
+    new_files: list[Path]
+    removed: list[str] = field(default_factory=list)  # relative to the checkpoints' root
 
 
 @dataclass
@@ -79,9 +102,13 @@ def _to_tuple(value: Any) -> Any:
 def _fsync_tree(folder: Path) -> None:
     for path in sorted(folder.rglob("*")):
         if path.is_file():
-            with path.open("rb") as handle:
-                os.fsync(handle.fileno())
+            _fsync_file(path)
     _fsync_dir(folder)
+
+
+def _fsync_file(path: Path) -> None:
+    with path.open("rb") as handle:
+        os.fsync(handle.fileno())
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -98,11 +125,22 @@ def _write_staged(
     position: Position,
     metric_counts: dict[str, dict[str, int]],
     last_metrics: dict[str, dict[str, float]],
-) -> None:
-    """The checkpoint's files and manifest, under a name no reader looks at, synced."""
+) -> list[Path]:
+    """The checkpoint's files and manifest, under a name no reader looks at, synced; the
+    episodes' new chunks beside it. Returns the chunk files it wrote."""
     staging.mkdir()
+    new_chunks: list[Path] = []
     for artifact, value in state.artifacts.items():
-        value.save(staging / "artifacts" / artifact)
+        if isinstance(value, Episodes):
+            chunks, written = value.write_chunks(staging.parent / CHUNKS)
+            new_chunks += written
+            folder = staging / "artifacts" / artifact
+            folder.mkdir(parents=True)
+            (folder / CHUNK_LIST).write_text(json.dumps([c.to_json() for c in chunks]))
+        else:
+            value.save(staging / "artifacts" / artifact)
+    for chunk in new_chunks:
+        _fsync_file(chunk)
     payload = {
         **format_stamp(),
         "position": asdict(position),
@@ -123,6 +161,15 @@ def _write_staged(
     manifest = {str(p.relative_to(staging)): file_digest(p) for p in files}
     (staging / MANIFEST).write_text(json.dumps(manifest, indent=1))
     _fsync_tree(staging)
+    return new_chunks
+
+
+def referenced_chunks(folder: Path) -> set[str]:
+    """The chunk files a checkpoint's episodes are made of."""
+    names: set[str] = set()
+    for listing in folder.glob(f"artifacts/*/{CHUNK_LIST}"):
+        names |= {entry["file"] for entry in json.loads(listing.read_text())}
+    return names
 
 
 def write_checkpoint(
@@ -132,16 +179,17 @@ def write_checkpoint(
     *,
     metric_counts: dict[str, dict[str, int]],
     last_metrics: dict[str, dict[str, float]],
-) -> Path:
-    """Writes checkpoint n+1 beside the others, then points LATEST at it."""
+) -> Written:
+    """Writes checkpoint n+1 beside the others, then points LATEST at it; keeps it and the
+    one before (and the chunks those two use), removes the rest."""
     root.mkdir(parents=True, exist_ok=True)
     previous = latest_checkpoint(root)
-    number = int(previous.name.split("-")[1]) + 1 if previous else 1
+    number = checkpoint_number(previous.name) + 1 if previous else 1
     name = f"ckpt-{number:06d}"
     staging = root / f".{name}.tmp-{os.getpid()}"
     shutil.rmtree(staging, ignore_errors=True)
     try:
-        _write_staged(staging, state, position, metric_counts, last_metrics)
+        new_chunks = _write_staged(staging, state, position, metric_counts, last_metrics)
     except BaseException:  # a full disk, a kill: no half-written folder stays behind
         shutil.rmtree(staging, ignore_errors=True)
         raise
@@ -149,17 +197,33 @@ def write_checkpoint(
     # A writer killed between this rename and LATEST's left a folder nothing points at.
     shutil.rmtree(final, ignore_errors=True)
     os.rename(staging, final)
-    pointer = root / f".{LATEST}.tmp-{os.getpid()}"
-    pointer.write_text(name)
-    with pointer.open("rb") as handle:
-        os.fsync(handle.fileno())
-    os.replace(pointer, root / LATEST)
-    _fsync_dir(root)
+    point_latest(root, name)
     keep = {name, previous.name if previous else name}  # the new one and its predecessor
+    removed = []
     for old in root.glob("ckpt-*"):
         if old.name not in keep:
             shutil.rmtree(old, ignore_errors=True)
-    return final
+            removed.append(old.name)
+    used = set().union(*(referenced_chunks(root / kept) for kept in keep))
+    for chunk in (root / CHUNKS).glob("*.npz"):
+        if chunk.name not in used:
+            chunk.unlink(missing_ok=True)
+            removed.append(f"{CHUNKS}/{chunk.name}")
+    files = sorted(p for p in final.rglob("*") if p.is_file())
+    return Written(final, new_chunks + files, removed)
+
+
+def checkpoint_number(name: str) -> int:
+    return int(name.split("-")[1])
+
+
+def point_latest(root: Path, name: str) -> None:
+    """LATEST names checkpoint `name`, replaced atomically."""
+    pointer = root / f".{LATEST}.tmp-{os.getpid()}"
+    pointer.write_text(name)
+    _fsync_file(pointer)
+    os.replace(pointer, root / LATEST)
+    _fsync_dir(root)
 
 
 def latest_checkpoint(root: Path) -> Path | None:
@@ -191,7 +255,13 @@ def load_checkpoint(folder: Path, device: Any) -> Restored:
     state.artifact_keys = dict(payload["artifact_keys"])
     state.evaluations = [Evaluation(**e) for e in payload["evaluations"]]
     for artifact in payload["artifact_kinds"]:
-        state.artifacts[artifact] = load_artifact(artifact, folder / "artifacts" / artifact, device)
+        saved = folder / "artifacts" / artifact
+        if (saved / CHUNK_LIST).is_file():
+            chunks = [Chunk(**c) for c in json.loads((saved / CHUNK_LIST).read_text())]
+            what = f"checkpoint {folder}"
+            state.artifacts[artifact] = Episodes.read_chunks(folder.parent / CHUNKS, chunks, what)
+        else:
+            state.artifacts[artifact] = load_artifact(artifact, saved, device)
     if "actor" in state.artifacts and "model" in state.artifacts:
         state.artifacts["actor"].world = state.artifacts["model"]  # one model, as before
     restore_rng(payload["rng"])
@@ -203,3 +273,40 @@ def load_checkpoint(folder: Path, device: Any) -> Restored:
         last_checkpoint_steps=state.env_steps,
         name=folder.name,
     )
+
+
+# -- a copy in the run's artifacts (a tracking server's store) -------------------------------
+# The same layout under the run's artifact folder `checkpoint/`, added to file by file as
+# checkpoints are written (LATEST last, so a reader never sees a checkpoint half there):
+# another machine that reaches the server resumes the run from it.
+REMOTE = "checkpoint"
+
+
+def copy_to_run(run: RunLog, root: Path, written: Written) -> None:
+    """Uploads what `written` added, points the copy's LATEST at it, drops what it removed."""
+    run.log_files(root, written.new_files, REMOTE)
+    run.log_files(root, [root / LATEST], REMOTE)
+    for gone in written.removed:
+        run.delete_artifacts(f"{REMOTE}/{gone}")
+
+
+def fetch_from_run(store: TrackingStore, run_id: str, root: Path) -> str | None:
+    """Makes the run's newest checkpoint local when its copy in the artifact store is newer
+    than any checkpoint here (the run was written on another machine); returns its name."""
+    try:
+        name = store.read_text_artifact(run_id, f"{REMOTE}/{LATEST}").strip()
+    except UserError:  # no copy: the run never reached a checkpoint there
+        return None
+    local = latest_checkpoint(root)
+    if local is not None and checkpoint_number(local.name) >= checkpoint_number(name):
+        return None
+    root.mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(root / name, ignore_errors=True)
+    shutil.move(store.fetch_artifact(f"runs:/{run_id}/{REMOTE}/{name}"), root / name)
+    (root / CHUNKS).mkdir(exist_ok=True)
+    for chunk in sorted(referenced_chunks(root / name)):
+        if not (root / CHUNKS / chunk).is_file():
+            fetched = store.fetch_artifact(f"runs:/{run_id}/{REMOTE}/{CHUNKS}/{chunk}")
+            shutil.move(fetched, root / CHUNKS / chunk)
+    point_latest(root, name)
+    return name

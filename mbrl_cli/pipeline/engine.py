@@ -28,7 +28,10 @@ from mbrl_cli.loop import LoopState, StageContext, StageLog
 from mbrl_cli.pipeline.budget import TimeBudget, share_line
 from mbrl_cli.pipeline.cache import StageCache
 from mbrl_cli.pipeline.checkpoint import (
+    REMOTE,
     Position,
+    copy_to_run,
+    fetch_from_run,
     latest_checkpoint,
     load_checkpoint,
     write_checkpoint,
@@ -151,7 +154,10 @@ class Runner:
         self._writer = WriterLock(self._checkpoints)
         self._writer.acquire(root.run_id)  # a new run: nobody else holds it
         self._announce(root)
-        root.set_tags({tag.CHECKPOINT_DIR: str(self._checkpoints)})
+        where = str(self._checkpoints)
+        if self.store.is_remote:
+            where += f" (a copy in the run's artifacts: {REMOTE}/)"
+        root.set_tags({tag.CHECKPOINT_DIR: where})
         self._watch_system(root, resume=False)
         return self._guarded(lambda: self._pipeline_body(pipeline, Position()))
 
@@ -165,6 +171,8 @@ class Runner:
         self._writer.acquire(run_id)  # before the run is touched: refused while it is written
         with self.budget.spend("tracking"):
             root = self.runs.reopen(run_id)
+            if self.store.is_remote:  # written elsewhere, or newer there than here
+                fetch_from_run(self.store, root.run_id, self._checkpoints)
         self._announce(root)
         folder = latest_checkpoint(self._checkpoints)
         counts: dict[str, dict[str, int]] = {}
@@ -268,7 +276,7 @@ class Runner:
         for run in runs:
             run.flush()
         try:
-            folder = write_checkpoint(
+            written = write_checkpoint(
                 self._checkpoints,
                 self.state,
                 position,
@@ -281,9 +289,11 @@ class Runner:
                 f"writing a checkpoint into {self._checkpoints} failed ({_write_problem(exc)}); "
                 f"the last one loadable: {previous.name if previous else 'none'}"
             ) from exc
+        if self.store.is_remote:  # where any machine that reaches the server finds it
+            copy_to_run(self.runs.opened_root, self._checkpoints, written)
         self._last_checkpoint_steps = self.state.env_steps
         self.runs.opened_root.set_tags(
-            {tag.LAST_CHECKPOINT: f"{folder.name} at {self.state.env_steps} env steps"}
+            {tag.LAST_CHECKPOINT: f"{written.folder.name} at {self.state.env_steps} env steps"}
         )
 
     def _run_step(self, step: StageStep, *, cacheable: bool = False, in_loop: bool = False) -> None:
@@ -422,6 +432,8 @@ class Runner:
         root.log_metrics(time_budget, self.state.env_steps)
         self.runs.finish(FINISHED)
         if self._checkpoints is not None:  # its artifacts are logged: nothing left to resume
+            if self.store.is_remote:
+                root.delete_artifacts(REMOTE)
             shutil.rmtree(self._checkpoints, ignore_errors=True)
             for folder in (self._checkpoints.parent, self._checkpoints.parent.parent):
                 with contextlib.suppress(OSError):  # only folders left empty go

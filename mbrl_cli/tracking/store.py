@@ -242,6 +242,24 @@ class RunLog:
         rel = f"{folder}/{local_file.name}" if folder else local_file.name
         return f"runs:/{self.run_id}/{rel}"
 
+    def log_files(self, root: Path, files: list[Path], under: str) -> None:
+        """Each of `files` as an artifact at its path relative to `root`, in folder `under`."""
+        for path in files:
+            folder = path.parent.relative_to(root).as_posix()
+            place = under if folder == "." else f"{under}/{folder}"
+            self.store.client.log_artifact(self.run_id, str(path), artifact_path=place)
+
+    def delete_artifacts(self, path: str) -> bool:
+        """Removes artifact `path` where the artifact store allows it; whether it could."""
+        from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
+
+        try:
+            uri = self.store.client.get_run(self.run_id).info.artifact_uri
+            get_artifact_repository(uri, tracking_uri=self.store.uri).delete_artifacts(path)
+        except Exception:  # a store that keeps everything: the files stay, nothing breaks
+            return False
+        return True
+
     def log_text(self, text: str, file_name: str) -> None:
         self.store.client.log_text(self.run_id, text, file_name)
 
@@ -356,6 +374,11 @@ class TrackingStore:
 
     def checkpoint_dir(self, run_id: str) -> Path:
         return self.local_root / "checkpoints" / run_id
+
+    @property
+    def is_remote(self) -> bool:
+        """A tracking server: other machines reach its runs, so checkpoints go there too."""
+        return self.uri.startswith(("http://", "https://"))
 
     def close(self) -> None:
         shutil.rmtree(self.scratch, ignore_errors=True)
