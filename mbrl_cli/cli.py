@@ -150,7 +150,13 @@ def _with_store(tracking_uri: str | None, body: Any) -> Any:
     from mbrl_cli.tracking import TrackingStore
 
     def opened() -> Any:
+        from mbrl_cli.console import stderr
+        from mbrl_cli.pipeline.writer import settle_unrecorded_failures
+
         store = TrackingStore(tracking_uri)
+        for run_id in settle_unrecorded_failures(store):
+            stderr.print(f"note: run {run_id} had failed without the store knowing (its disk "
+                         "was full): marked FAILED", highlight=False)  # fmt: skip
         try:
             return body(store)
         finally:

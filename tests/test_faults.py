@@ -332,9 +332,15 @@ def test_a_full_disk_fails_the_run_in_one_line_and_keeps_the_last_checkpoint(sma
     assert not list(folder.glob(".ckpt-*"))  # no half-written checkpoint left behind
     restored = load_checkpoint(latest_checkpoint(folder), "cpu")
     assert restored.state.env_steps > 0
+    # space again: the next command marks whatever the full disk left RUNNING as FAILED
+    subprocess.run(["mount", "-o", "remount,size=32m", str(small_disk)], check=True)
+    listed = _mbrl("runs", uri=uri)
+    listed.communicate(timeout=120)
+    assert listed.returncode == 0
     store = TrackingStore(uri)
     stages = {run.stage: run for run in store.child_runs(folder.name)}
     assert "collect/return_mean" in stages["collect"].metrics  # logged before the disk filled
+    assert {run.status for run in [store.get_run(folder.name), *stages.values()]} == {"FAILED"}
     store.close()
 
 
@@ -390,3 +396,35 @@ def test_a_run_killed_on_one_machine_resumes_on_another_through_the_server(
         == []
     )
     assert "checkpoint" not in {a.path for a in client.list_artifacts(killed)}  # done: removed
+
+
+def test_a_failure_the_store_could_not_take_is_recorded_by_the_next_command(
+    cli, client, monkeypatch
+) -> None:
+    """A full disk can hold the store too: the failing run notes its failure in its lock
+    file, and the next mbrl command against the store marks the runs FAILED."""
+    from mbrl_cli.stages import STAGES
+    from mbrl_cli.tracking.store import RunLog
+
+    def disk_full(ctx) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def store_full(self, status: str = "FINISHED") -> None:
+        raise OSError("database or disk is full")
+
+    monkeypatch.setitem(STAGES, "evaluate", STAGES["evaluate"].__class__(
+        "evaluate", disk_full, "fills the disk"))  # fmt: skip
+    monkeypatch.setattr(RunLog, "finish", store_full)
+    result = cli("run", "quickstart", *TINY, "--experiment", "unrecorded")
+    assert result.exit_code == 1
+    assert "marks them FAILED" in " ".join(result.stderr.split())
+    experiment = client.get_experiment_by_name("unrecorded")
+    assert {r.info.status for r in client.search_runs([experiment.experiment_id])} == {"RUNNING"}
+    monkeypatch.undo()  # space again
+    result = cli("runs", "--limit", "1")
+    assert result.exit_code == 0 and "marked FAILED" in result.stderr
+    runs = client.search_runs([experiment.experiment_id])
+    assert {r.info.status for r in runs} == {"FAILED"}
+    root = next(r for r in runs if "mlflow.parentRunId" not in r.data.tags)
+    assert "No space left on device" in root.data.tags["mbrl.error"]
+    assert "marked FAILED" not in cli("runs", "--limit", "1").stderr  # once

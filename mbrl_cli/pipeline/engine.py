@@ -80,8 +80,9 @@ class RunFailed(Exception):
         message = f"run {run_id} failed: {type(cause).__name__}: {cause}"
         if unrecorded is not None:
             message += (
-                f"; the store could not record the failure ({unrecorded}), so its runs may "
-                "still read RUNNING: free the space, then `mbrl run --resume` it"
+                f"; the store could not record the failure ({unrecorded}): its runs read "
+                "RUNNING until the next mbrl command against this store, once there is space, "
+                "marks them FAILED (or `mbrl run --resume` it)"
             )
         super().__init__(message)
         self.run_id = run_id
@@ -418,6 +419,8 @@ class Runner:
             raise
         except BaseException as exc:
             unrecorded = self._record_failure(root, exc, traceback.format_exc())
+            if unrecorded is not None and self._writer is not None:
+                self._writer.note_unrecorded_failure(f"{type(exc).__name__}: {exc}")
             if isinstance(exc, UserError) and unrecorded is None:
                 raise
             raise RunFailed(root.run_id, exc, unrecorded) from exc

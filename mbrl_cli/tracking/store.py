@@ -451,6 +451,16 @@ class TrackingStore:
         """Ends a run another process left open (a sweep trial it interrupted)."""
         self.client.set_terminated(run_id, status=status)
 
+    def fail_unfinished(self, run_id: str, reason: str) -> None:
+        """Marks a run and its stage runs that still read RUNNING FAILED, naming `reason`:
+        for a process that could not (its disk was full) and has ended."""
+        root = self.get_run(run_id)
+        for run in [root, *self.child_runs(run_id)]:
+            if run.status == "RUNNING":
+                if tag.ERROR not in run.tags:
+                    self.client.set_tag(run.run_id, tag.ERROR, reason[:4000])
+                self.client.set_terminated(run.run_id, status=FAILED)
+
     def delete_run(self, run_id: str) -> None:
         self.client.delete_run(run_id)
 
