@@ -432,6 +432,14 @@ def sweep(
         str | None,
         typer.Option(help="Ray cluster address (ray://HOST:PORT, auto); default: a local Ray."),
     ] = None,
+    retries: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="Tries again a trial whose process or node died (--resume of its run, from "
+            "its last checkpoint), at most this many times per trial.",
+        ),
+    ] = 2,
     reuse: ReuseOpt = None,
     tracking_uri: TrackingUriOpt = None,
     experiment: ExperimentOpt = None,
@@ -472,8 +480,8 @@ def sweep(
     if search is not None or resume is not None:
         _search_sweep(preset, grid, search or "optuna", trials, objective, direction, resume,
                       executor=executor, workers=workers, ray_address=ray_address,
-                      experiment=experiment, reuse=reuse, tracking_uri=tracking_uri,
-                      as_json=as_json, dry_run=dry_run)  # fmt: skip
+                      experiment=experiment, reuse=reuse, retries=retries,
+                      tracking_uri=tracking_uri, as_json=as_json, dry_run=dry_run)  # fmt: skip
         return
     if dry_run:
         plan = _guard_errors(lambda: SweepPlan.make(preset, grid, workers=workers, reuse=reuse))
@@ -482,7 +490,8 @@ def sweep(
 
     def body(store: Any) -> Any:
         return Sweep(preset, grid, store, executor=executor, workers=workers,
-                     ray_address=ray_address, experiment=experiment, reuse=reuse).run()  # fmt: skip
+                     ray_address=ray_address, experiment=experiment, reuse=reuse,
+                     retries=retries).run()  # fmt: skip
 
     _report_sweep(_with_store(tracking_uri, body), as_json)
 
@@ -490,6 +499,11 @@ def sweep(
 def _report_sweep(result: Any, as_json: bool) -> None:
     """The sweep run's id (or its JSON); exit status: how many trials did not finish."""
     typer.echo(json.dumps(result.as_json()) if as_json else result.run_id)
+    if result.retries:
+        from mbrl_cli.console import stderr
+
+        stderr.print(f"{result.retries} retr{'y' if result.retries == 1 else 'ies'} of lost "
+                     "trials (sweep/trial_retries)", highlight=False)  # fmt: skip
     unfinished = result.failed + result.killed
     if unfinished:
         from mbrl_cli.console import stderr
@@ -695,6 +709,10 @@ def _stop_requested(signum: int, frame: Any) -> None:
 
 
 def main(argv: list[str] | None = None) -> Any:
+    if os.environ.get("MBRL_TRIAL_PARENT", "").isdigit():  # a sweep's trial: dies with it
+        from mbrl_cli.sweep.executors import PARENT_ENV, die_with_parent
+
+        die_with_parent(int(os.environ.pop(PARENT_ENV)))
     # Ctrl-C must reach the runs (KILLED) even when a parent started us with SIGINT ignored;
     # SIGTERM too, or they would stay RUNNING.
     signal.signal(signal.SIGINT, _stop_requested)

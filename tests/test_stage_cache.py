@@ -18,10 +18,16 @@ def _stages(client, run_id: str) -> dict:
     return {r.data.tags["mbrl.stage"]: r for r in children}
 
 
-def test_reuse_serves_unchanged_stages_and_force_reruns(cli, client) -> None:
+def test_reuse_serves_unchanged_stages_and_force_reruns(cli, tmp_path) -> None:
+    """In a store of its own: another test's stages of the same config would be served."""
+    from mlflow.tracking import MlflowClient
+
+    own_store = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(own_store)
+
     def run(*extra: str) -> dict:
         result = cli("run", "pendulum-offline", *OFFLINE, *extra, "--json",
-                     "--experiment", "cache")  # fmt: skip
+                     "--experiment", "cache", "--tracking-uri", own_store, store=False)  # fmt: skip
         assert result.exit_code == 0, result.stderr
         return json.loads(result.stdout)
 

@@ -197,3 +197,108 @@ def test_ui_serves_the_store_on_loopback(tmp_path: Path) -> None:
     finally:
         os.killpg(ui.pid, signal.SIGTERM)
         ui.wait(timeout=30)
+
+
+# three loop passes with a checkpoint after each collect, so a kill lands mid-trial
+RESUMABLE = [*(w for w in TINY if not w.startswith("loop.env_steps=")), "loop.env_steps=500",
+             "collect.steps=100", "checkpoint.every=100"]  # fmt: skip
+
+
+def _wait_for_trial_checkpoint(client: MlflowClient, experiment: str, process) -> str:
+    """The run id of the first trial past its second checkpoint."""
+    checkpointed = lambda runs: any(  # noqa: E731
+        r.data.tags.get("mbrl.last_checkpoint", "").startswith("ckpt-000002") for r in runs
+    )
+    found = wait_for_runs(client, experiment, checkpointed, process, timeout=300)
+    runs = client.search_runs([found.experiment_id], "tags.`mbrl.last_checkpoint` LIKE 'ckpt-%'")
+    return next(r.info.run_id for r in runs if "mbrl.sweep_trial" in r.data.tags)
+
+
+def _trial_process(sweep_trial: str):
+    """The `mbrl run` process of the trial tagged `mbrl.sweep_trial=<sweep_trial>`."""
+    import psutil
+
+    for process in psutil.process_iter(["cmdline"]):
+        cmdline = process.info["cmdline"] or []
+        if "mbrl_cli" in cmdline and "run" in cmdline and sweep_trial in cmdline:
+            return process
+    raise AssertionError(f"no process for {sweep_trial}")
+
+
+def test_a_trial_whose_process_dies_is_retried_from_its_last_checkpoint(tmp_path: Path) -> None:
+    """The OOM killer (a SIGKILL) takes a trial: the sweep resumes its run from its last
+    checkpoint, the trial finishes as if never stopped, and the summary counts the retry."""
+    tracking_uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    sweep = subprocess.Popen(
+        [sys.executable, "-m", "mbrl_cli", "sweep", "quickstart", *RESUMABLE, "seed=0",
+         "--tracking-uri", tracking_uri, "--experiment", "retry", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    client = MlflowClient(tracking_uri)
+    run_id = _wait_for_trial_checkpoint(client, "retry", sweep)
+    _trial_process("mbrl.sweep_trial=0").kill()
+    out, err = sweep.communicate(timeout=300)
+    assert sweep.returncode == 0, err[-3000:]
+    assert "trial 0 lost" in err and "resuming run" in err
+    summary = json.loads(out)
+    assert summary["retries"] == 1 and summary["failed"] == 0
+    trial = client.get_run(run_id)
+    assert trial.info.status == "FINISHED"
+    assert trial.data.tags["mbrl.resumed_from"].startswith("ckpt-")
+    assert client.get_run(summary["run_id"]).data.metrics["sweep/trial_retries"] == 1
+
+
+def test_a_ray_trial_whose_node_is_lost_resumes_on_another_node(
+    mlflow_server: str, tmp_path: Path
+) -> None:
+    """A Ray cluster of two worker nodes on this machine (each trial in a folder of its own,
+    as on its own disk) and a real tracking server: the node running a trial goes down
+    mid-trial; the trial resumes from its last checkpoint on the other node and ends with
+    the metrics of a run never stopped."""
+    pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+
+    from mbrl_cli.tracking import TrackingStore
+    from mbrl_cli.tracking.compare import metric_differences, run_tree_metrics
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0},
+                      enable_token_auth=False)  # fmt: skip
+    try:
+        nodes = [cluster.add_node(num_cpus=2) for _ in range(2)]
+        cluster.wait_for_nodes()
+        env = dict(os.environ, RAY_ENABLE_UV_RUN_RUNTIME_ENV="0")
+        sweep = subprocess.Popen(
+            [sys.executable, "-m", "mbrl_cli", "sweep", "quickstart", *RESUMABLE, "seed=0",
+             "--executor", "ray", "--ray-address", cluster.address, "--workers", "1",
+             "--tracking-uri", mlflow_server, "--experiment", "lost-node", "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path, env=env,
+        )  # fmt: skip
+        client = MlflowClient(mlflow_server)
+        run_id = _wait_for_trial_checkpoint(client, "lost-node", sweep)
+        ancestors = {p.pid for p in _trial_process("mbrl.sweep_trial=0").parents()}
+        (lost,) = [n for n in nodes if ancestors & {
+            info.process.pid for infos in n.all_processes.values() for info in infos}]  # fmt: skip
+        cluster.remove_node(lost, allow_graceful=False)
+        out, err = sweep.communicate(timeout=400)
+    finally:
+        cluster.shutdown()
+    assert sweep.returncode == 0, err[-3000:]
+    assert "trial 0 lost" in err
+    summary = json.loads(out)
+    assert summary["retries"] == 1
+    trial = client.get_run(run_id)
+    assert trial.info.status == "FINISHED"
+    assert trial.data.tags["mbrl.resumed_from"].startswith("ckpt-")
+    reference = subprocess.run(
+        [sys.executable, "-m", "mbrl_cli", "run", "quickstart", *RESUMABLE, "seed=0",
+         "--tracking-uri", mlflow_server, "--experiment", "lost-node"],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+        env=dict(os.environ, OMP_NUM_THREADS="2", MKL_NUM_THREADS="2"),  # as the trial had
+    )  # fmt: skip
+    assert reference.returncode == 0, reference.stderr[-2000:]
+    store = TrackingStore(mlflow_server)
+    reference_id = reference.stdout.strip().splitlines()[-1]
+    assert (
+        metric_differences(run_tree_metrics(store, reference_id), run_tree_metrics(store, run_id))
+        == []
+    )

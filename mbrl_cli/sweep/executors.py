@@ -1,14 +1,18 @@
 """Where sweep trials run. Every executor runs the same thing: one `mbrl run` process per
 trial (`run_trial_process`), so a trial behaves exactly like a run started by hand.
 
-An executor takes the trials and a callback for each finished one; `stop()` (after Ctrl-C)
+An executor takes the trials and a callback for each finished one, which may hand back
+a trial to run again (a retry of one whose process or node died); `stop()` (after Ctrl-C)
 interrupts what is running, which marks those runs KILLED. Adding one (Slurm, say) means a
 class here and an entry in `EXECUTORS`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,7 +21,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 from mbrl_cli.errors import UserError
 from mbrl_cli.sweep.grid import Cell
@@ -43,29 +47,60 @@ class TrialOutcome:
     wall_s: float = 0.0
     extra: dict = field(default_factory=dict)
 
+    @property
+    def lost(self) -> bool:
+        """The trial's process or node died under it (a signal, a lost Ray worker), as
+        opposed to mbrl ending it: worth another try from its last checkpoint."""
+        return self.returncode < 0 or bool(self.extra.get("lost"))
+
+
+OnDone = Callable[[TrialOutcome], "Trial | None"]  # may return a trial to run again
+
+
+PARENT_ENV = "MBRL_TRIAL_PARENT"  # the pid a trial's process must not outlive
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Called first thing in a trial's process: it gets a SIGKILL when the process that
+    started it dies (a Ray worker lost with its node, a killed sweep), so no orphan goes on
+    writing a run that a retry resumes. Linux; elsewhere a no-op."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if os.getppid() != parent_pid:  # it died before the line above
+            os.kill(os.getpid(), signal.SIGKILL)
+
 
 def trial_env(threads: int) -> dict[str, str]:
     """Each trial gets its share of the cores: torch reads these at start."""
     env = dict(os.environ)
     env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    env[PARENT_ENV] = str(os.getpid())
     return env
 
 
-def run_trial_process(args: list[str], env: dict[str, str]) -> dict:
+def run_trial_process(args: list[str], env: dict[str, str], own_folder: bool = False) -> dict:
     """Runs one trial to its end (also inside a Ray task): exit code, stdout, stderr's tail.
-    An interrupt is passed on to the trial, which then marks its runs KILLED."""
+    An interrupt is passed on to the trial, which then marks its runs KILLED. With
+    `own_folder` it works in a scratch folder of its own, as on a machine of its own: what
+    another try needs comes from the tracking server, not from files left here."""
     started = time.perf_counter()
-    env = {**os.environ, **env}
-    with tempfile.TemporaryFile(mode="w+") as err:
-        process = subprocess.Popen([sys.executable, "-m", "mbrl_cli", *args], env=env,
-                                   stdout=subprocess.PIPE, stderr=err, text=True)  # fmt: skip
-        try:
-            out, _ = process.communicate()
-        except BaseException:
-            _interrupt(process)
-            raise
-        err.seek(0)
-        tail = err.read()[-4000:]
+    env = {**os.environ, **env, PARENT_ENV: str(os.getpid())}
+    cwd = tempfile.mkdtemp(prefix="mbrl-trial-") if own_folder else None
+    try:
+        with tempfile.TemporaryFile(mode="w+") as err:
+            process = subprocess.Popen([sys.executable, "-m", "mbrl_cli", *args], env=env,
+                                       stdout=subprocess.PIPE, stderr=err, text=True,
+                                       cwd=cwd)  # fmt: skip
+            try:
+                out, _ = process.communicate()
+            except BaseException:
+                _interrupt(process)
+                raise
+            err.seek(0)
+            tail = err.read()[-4000:]
+    finally:
+        if cwd is not None:
+            shutil.rmtree(cwd, ignore_errors=True)
     return {"returncode": process.returncode, "stdout": out, "stderr_tail": tail,
             "wall_s": time.perf_counter() - started}  # fmt: skip
 
@@ -84,7 +119,7 @@ def _interrupt(process: subprocess.Popen) -> None:
 class Executor(Protocol):
     name: str
 
-    def run(self, trials: list[Trial], on_done: Callable[[TrialOutcome], None]) -> None: ...
+    def run(self, trials: list[Trial], on_done: OnDone) -> None: ...
 
     def stop(self) -> None: ...
 
@@ -100,7 +135,7 @@ class LocalExecutor:
         self.workers = workers
         self._running: dict[subprocess.Popen, tuple[Trial, float, object]] = {}
 
-    def run(self, trials: list[Trial], on_done: Callable[[TrialOutcome], None]) -> None:
+    def run(self, trials: list[Trial], on_done: OnDone) -> None:
         pending = deque(trials)
         while pending or self._running:
             while pending and len(self._running) < self.workers:
@@ -117,8 +152,10 @@ class LocalExecutor:
                 err.seek(0)  # type: ignore[attr-defined]
                 tail = err.read()[-4000:]  # type: ignore[attr-defined]
                 err.close()  # type: ignore[attr-defined]
-                on_done(TrialOutcome(trial, process.returncode, out, tail,
-                                     time.perf_counter() - started))  # fmt: skip
+                again = on_done(TrialOutcome(trial, process.returncode, out, tail,
+                                             time.perf_counter() - started))  # fmt: skip
+                if again is not None:
+                    pending.append(again)
             time.sleep(POLL_S)
 
     def stop(self) -> None:
@@ -166,25 +203,50 @@ class RayExecutor:
         else:
             ray.init(address=self.address, log_to_driver=False)
 
-    def run(self, trials: list[Trial], on_done: Callable[[TrialOutcome], None]) -> None:
+    def run(self, trials: list[Trial], on_done: OnDone) -> None:
+        # Ray's driver prints its cluster's news ("(raylet) Raylet is terminated") to stdout,
+        # which is the sweep's id or JSON for scripts: send them to stderr
+        with contextlib.redirect_stdout(sys.stderr):
+            self._run(trials, on_done)
+
+    def _run(self, trials: list[Trial], on_done: OnDone) -> None:
         import ray
+        from ray.exceptions import RayError, RayTaskError, TaskCancelledError
 
         self._init()
+        # Ray does not retry: a retry is a new trial (`--resume` of its run), decided by the
+        # sweep; each trial works in a folder of its own, as it would on another node
         task = ray.remote(num_cpus=self.threads, max_retries=0)(run_trial_process)
-        self._refs = {task.remote(list(t.args), _portable_env(t.threads)): t for t in trials}
+
+        def submit(trial: Trial) -> None:
+            self._refs[task.remote(list(trial.args), _portable_env(trial.threads), True)] = trial
+
+        for trial in trials:
+            submit(trial)
         while self._refs:
             done, _ = ray.wait(list(self._refs), num_returns=1)
             trial = self._refs.pop(done[0])
             try:
                 result = ray.get(done[0])
-            except Exception as exc:  # the task itself died (node lost, worker killed)
+            except (RayTaskError, TaskCancelledError) as exc:  # raised in the task, or stopped
                 result = {"returncode": 1, "stdout": "", "stderr_tail": f"ray: {exc}"[-4000:]}
-            on_done(TrialOutcome(trial, result["returncode"], result["stdout"],
-                                 result["stderr_tail"], result.get("wall_s", 0.0)))  # fmt: skip
+            except RayError as exc:  # the task's worker or node died under it
+                result = {"returncode": 1, "stdout": "", "lost": True,
+                          "stderr_tail": f"ray: {type(exc).__name__}: {exc}"[-4000:]}  # fmt: skip
+            outcome = TrialOutcome(trial, result["returncode"], result["stdout"],
+                                   result["stderr_tail"], result.get("wall_s", 0.0),
+                                   {"lost": result.get("lost", False)})  # fmt: skip
+            again = on_done(outcome)
+            if again is not None:
+                submit(again)
 
     def stop(self) -> None:
         import ray
 
+        with contextlib.redirect_stdout(sys.stderr):
+            self._stop(ray)
+
+    def _stop(self, ray: Any) -> None:
         for ref in self._refs:
             ray.cancel(ref)  # a KeyboardInterrupt inside the task: the trial marks itself KILLED
         if self._refs:
@@ -193,8 +255,9 @@ class RayExecutor:
     def close(self) -> None:
         import ray
 
-        if self.is_local and ray.is_initialized():
-            ray.shutdown()
+        if ray.is_initialized():  # a local Ray ends; from a cluster, the driver disconnects
+            with contextlib.redirect_stdout(sys.stderr):
+                ray.shutdown()
 
 
 def _portable_env(threads: int) -> dict[str, str]:

@@ -3,7 +3,10 @@
 Trials are tagged `mbrl.sweep_id`, `mbrl.sweep_trial` and `mbrl.sweep_cell` and keep
 their config as params, so the MLflow UI groups them by `plan.horizon`, `seed`, ...
 A trial that fails is recorded FAILED with its error (a trial whose config is invalid
-never starts a process: its FAILED run holds the message); the others go on.
+never starts a process: its FAILED run holds the message); the others go on. A trial whose
+process or node dies under it (a lost Ray node, the OOM killer) is tried again, up to
+`retries` times, by `mbrl run --resume` of its run: it goes on from its last checkpoint
+on whichever node runs it, and the summary counts the retries.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ class SweepResult:
     failed: int
     killed: int
     summary_uris: dict[str, str]
+    retries: int = 0
 
     def as_json(self) -> dict:
         return self.__dict__.copy()
@@ -125,6 +129,7 @@ class Sweep:
         experiment: str | None = None,
         reuse: bool | None = None,
         fixed: list[str] | None = None,
+        retries: int = 2,
     ) -> None:
         self.plan = plan = SweepPlan.make(preset, words, workers=workers, reuse=reuse, fixed=fixed)
         self.preset, self.words, self.fixed = preset, words, plan.fixed
@@ -150,6 +155,9 @@ class Sweep:
         self.experiment_id = store.experiment_id(experiment or Path(preset).stem)
         self.parent: RunLog | None = None
         self.done: dict[int, TrialOutcome] = {}
+        self.retries = retries
+        self._tries: dict[int, int] = {}  # retries taken, per trial index
+        self._stopping = False
         self._bar: Bar | None = None
 
     # -- running ----------------------------------------------------------------------
@@ -194,6 +202,7 @@ class Sweep:
                 "sweep.threads_per_trial": self.threads,
                 "sweep.trials": len(self.cells),
                 "sweep.reuse": self.reuse,
+                "sweep.retries": self.retries,
                 **extra,
             }  # fmt: skip
         )
@@ -237,6 +246,7 @@ class Sweep:
 
     def _interrupted(self) -> None:
         assert self.parent is not None
+        self._stopping = True  # what ends now is not retried
         self.executor.stop()
         self._mark_unfinished_killed()
         self.parent.finish(KILLED)
@@ -264,9 +274,13 @@ class Sweep:
         found = self.store.sweep_runs(self.parent.run_id, self.experiment_id)
         return {int(r.tags[tag.SWEEP_TRIAL]): r for r in found if tag.SWEEP_TRIAL in r.tags}
 
-    def _on_done(self, outcome: TrialOutcome) -> None:
+    def _on_done(self, outcome: TrialOutcome) -> Trial | None:
+        """Records a trial's end; returns the trial to run again when it was lost."""
         from mbrl_cli.console import stderr
 
+        index = outcome.trial.index
+        if outcome.lost and not self._stopping and self._tries.get(index, 0) < self.retries:
+            return self._retry(outcome)
         self.done[outcome.trial.index] = outcome
         if self._bar is not None:
             self._bar.advance()
@@ -282,6 +296,24 @@ class Sweep:
         if run is None:  # it stopped before opening a run: record it here
             status = KILLED if outcome.returncode == 130 else FAILED
             self._record(outcome.trial.index, cell, status, message)
+
+    def _retry(self, outcome: TrialOutcome) -> Trial:
+        """The lost trial again: `--resume` of its run when it had opened one (it goes on
+        from its last checkpoint), else its first command."""
+        from mbrl_cli.console import stderr
+
+        trial = outcome.trial
+        self._tries[trial.index] = tries = self._tries.get(trial.index, 0) + 1
+        run = self._trial_runs().get(trial.index)
+        if run is not None and run.status == "RUNNING":
+            args: tuple[str, ...] = ("run", "--resume", run.run_id, "--json",
+                                     "--tracking-uri", self.uri)  # fmt: skip
+            how = f"resuming run {run.run_id[:12]} from its last checkpoint"
+        else:
+            args, how = trial.args, "from the start"
+        stderr.print(f"[yellow]trial {trial.index} lost[/] ({_last_error(outcome.stderr_tail)}): "
+                     f"retry {tries} of {self.retries}, {how}", highlight=False)  # fmt: skip
+        return replace(trial, args=args)
 
     def _record(self, index: int, cell: Cell, status: str, message: str) -> None:
         """A child run for a trial that never opened its own, holding what went wrong."""
@@ -329,10 +361,12 @@ class Sweep:
         }
         failed = sum(r.status == FAILED for r in results)
         killed = sum(r.status == KILLED for r in results)
+        retries = sum(self._tries.values())
         self.parent.log_metrics({"sweep/trials_finished": float(len(results) - failed - killed),
-                                 "sweep/trials_failed": float(failed)}, 0)  # fmt: skip
+                                 "sweep/trials_failed": float(failed),
+                                 "sweep/trial_retries": float(retries)}, 0)  # fmt: skip
         self.parent.finish(FINISHED)
-        return SweepResult(self.parent.run_id, len(self.cells), failed, killed, uris)
+        return SweepResult(self.parent.run_id, len(self.cells), failed, killed, uris, retries)
 
 
 def _last_error(tail: str) -> str:
