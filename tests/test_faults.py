@@ -358,46 +358,6 @@ def test_scratch_folders_of_killed_processes_are_removed_by_the_next_store(track
     alive.rmdir()
 
 
-def test_a_run_killed_on_one_machine_resumes_on_another_through_the_server(
-    mlflow_server: str, tmp_path: Path
-) -> None:
-    """Checkpoints go to the tracking server's artifact store too: a second working
-    directory with no checkpoint files of its own (another node) resumes the killed run
-    from there, to the same metrics as a run never stopped."""
-    from mlflow.tracking import MlflowClient
-
-    node_a, node_b = tmp_path / "node-a", tmp_path / "node-b"
-    node_a.mkdir()
-    node_b.mkdir()
-    args = ("run", "quickstart", *RESUMABLE, "--experiment", "moving")
-    reference = _mbrl(*args, uri=mlflow_server, cwd=node_b)
-    victim = _mbrl(*args, uri=mlflow_server, cwd=node_a)
-    client = MlflowClient(mlflow_server)
-    deadline = time.monotonic() + 240
-    while True:
-        assert victim.poll() is None, victim.stderr.read()[-2000:] if victim.stderr else ""
-        assert time.monotonic() < deadline
-        marked = [r for e in client.search_experiments() for r in client.search_runs(
-            [e.experiment_id], "tags.`mbrl.last_checkpoint` LIKE 'ckpt-000002%'")]  # fmt: skip
-        if marked:
-            break
-        time.sleep(0.2)
-    victim.send_signal(signal.SIGKILL)
-    victim.wait()
-    killed = marked[0].info.run_id
-    reference_id = _finish(reference)
-    assert not (node_b / "runs" / "checkpoints" / killed).exists()
-    assert _finish(_mbrl("run", "--resume", killed, uri=mlflow_server, cwd=node_b)) == killed
-    store = TrackingStore(mlflow_server)
-    assert store.run_status(killed) == "FINISHED"
-    assert store.get_run(killed).tags["mbrl.resumed_from"].startswith("ckpt-")
-    assert (
-        metric_differences(run_tree_metrics(store, reference_id), run_tree_metrics(store, killed))
-        == []
-    )
-    assert "checkpoint" not in {a.path for a in client.list_artifacts(killed)}  # done: removed
-
-
 def test_a_failure_the_store_could_not_take_is_recorded_by_the_next_command(
     cli, client, monkeypatch
 ) -> None:

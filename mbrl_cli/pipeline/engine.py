@@ -39,7 +39,7 @@ from mbrl_cli.pipeline.checkpoint import (
 from mbrl_cli.pipeline.launch import Launch
 from mbrl_cli.pipeline.runs import RunBook
 from mbrl_cli.pipeline.spec import LoopBlock, Pipeline, StageStep
-from mbrl_cli.pipeline.writer import WriterLock
+from mbrl_cli.pipeline.writer import RunLease, WriterLock
 from mbrl_cli.stages import STAGES
 from mbrl_cli.tracking import RunLog, TrackingStore
 from mbrl_cli.tracking import tags as tag
@@ -134,6 +134,7 @@ class Runner:
         self._envs: dict[str, MbrlEnv] = {}
         self._failing: RunLog | None = None
         self._checkpoints: Path | None = None  # the checkpoint folder of a pipeline run
+        self._lease: RunLease | None = None  # with a tracking server: who writes the run
         self._writer: WriterLock | None = None
         self._last_checkpoint_steps = 0
         self.budget = TimeBudget(store)  # restarted when a run opens
@@ -154,6 +155,9 @@ class Runner:
         self._checkpoints = self.store.checkpoint_dir(root.run_id)
         self._writer = WriterLock(self._checkpoints)
         self._writer.acquire(root.run_id)  # a new run: nobody else holds it
+        if self.store.is_remote:
+            self._lease = RunLease(self.store, root.run_id)
+            self._lease.acquire()
         self._announce(root)
         where = str(self._checkpoints)
         if self.store.is_remote:
@@ -170,6 +174,13 @@ class Runner:
         self._checkpoints = self.store.checkpoint_dir(run_id)
         self._writer = WriterLock(self._checkpoints)
         self._writer.acquire(run_id)  # before the run is touched: refused while it is written
+        if self.store.is_remote:  # and no other machine may be writing it either
+            self._lease = RunLease(self.store, self.store.resolve_run_id(run_id))
+            try:
+                self._lease.acquire()
+            except BaseException:
+                self._writer.release(remove_if_empty=True)  # refused: leave nothing here
+                raise
         with self.budget.spend("tracking"):
             root = self.runs.reopen(run_id)
             if self.store.is_remote:  # written elsewhere, or newer there than here
@@ -431,6 +442,8 @@ class Runner:
             self._envs.clear()
             if self._writer is not None:
                 self._writer.release()
+            if self._lease is not None:
+                self._lease.release()
         time_budget = self.budget.metrics(self.state.env_steps)
         root.log_metrics(time_budget, self.state.env_steps)
         self.runs.finish(FINISHED)

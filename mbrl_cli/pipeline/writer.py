@@ -3,6 +3,10 @@ folder for as long as it writes the run. A second `--resume` of a run that is st
 written is refused, naming the holder; the lock dies with its process (a SIGKILL, a lost
 node's process), so a resume after a crash takes the run over at once.
 
+With a tracking server the run may be resumed from any machine, which shares no lock file:
+`RunLease` keeps the writer in a run tag, renewed while it writes; a lease whose holder
+died on this machine is taken over at once, one held elsewhere once it expires.
+
 The lock file also carries the one word a run may be unable to write anywhere else: when
 the store cannot take a failure (a full disk holds the store too), the run's process notes
 it here, in bytes the file already has, and the next mbrl command against the store marks
@@ -10,14 +14,18 @@ the runs FAILED (`settle_unrecorded_failures`)."""
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
+import json
 import os
 import socket
+import threading
 import time
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
 from mbrl_cli.errors import UserError
+from mbrl_cli.tracking import tags as tag
 
 if TYPE_CHECKING:
     from mbrl_cli.tracking import TrackingStore
@@ -71,11 +79,86 @@ class WriterLock:
             return False
         return True
 
-    def release(self) -> None:
+    def release(self, *, remove_if_empty: bool = False) -> None:
+        """Unlocks; with `remove_if_empty`, the folder goes too when the lock is all it holds."""
         if self._handle is not None:
             fcntl.flock(self._handle, fcntl.LOCK_UN)
             self._handle.close()
             self._handle = None
+        if remove_if_empty and [p.name for p in self.path.parent.iterdir()] == [LOCK_NAME]:
+            self.path.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                self.path.parent.rmdir()
+
+
+LEASE_S = float(os.environ.get("MBRL_WRITER_LEASE_S", "45"))  # renewed every third of it
+
+
+def _holder() -> str:
+    return f"pid {os.getpid()} on {socket.gethostname()}"
+
+
+def _holder_is_dead_here(holder: str) -> bool:
+    """A holder on this machine whose process is gone (a SIGKILL, a lost Ray worker)."""
+    words = holder.split()
+    if len(words) != 4 or words[2] != "on" or words[3] != socket.gethostname():
+        return False
+    try:
+        os.kill(int(words[1]), 0)
+    except ProcessLookupError:
+        return True
+    except (PermissionError, ValueError):
+        return False
+    return False
+
+
+class RunLease:
+    """The writer of a run in a tracking server: tag `mbrl.writer_lease` names the holder
+    and when its lease ends; a thread renews it while the run is written."""
+
+    def __init__(self, store: TrackingStore, run_id: str) -> None:
+        self.store, self.run_id, self.me = store, run_id, _holder()
+        self._stop = threading.Event()
+        self._renewer: threading.Thread | None = None
+
+    def acquire(self) -> None:
+        current = self.store.run_tag(self.run_id, tag.WRITER_LEASE)
+        if current:
+            held = json.loads(current)
+            left = float(held["until"]) - time.time()
+            if held["holder"] != self.me and left > 0 and not _holder_is_dead_here(held["holder"]):
+                raise UserError(
+                    f"run {self.run_id} is being written by {held['holder']} (its lease, renewed "
+                    f"while it runs, ends in {left:.0f} s): wait for it to end, or stop it, "
+                    "before resuming it"
+                )
+        self._write()
+        time.sleep(0.5)  # two takers at once: the last write wins, the other sees it and yields
+        held = json.loads(self.store.run_tag(self.run_id, tag.WRITER_LEASE) or "{}")
+        if held.get("holder") != self.me:
+            raise UserError(f"run {self.run_id} was just taken by {held.get('holder')}: "
+                            "it is being resumed elsewhere")  # fmt: skip
+        self._renewer = threading.Thread(target=self._renew, daemon=True, name="mbrl-lease")
+        self._renewer.start()
+
+    def _write(self) -> None:
+        lease = {"holder": self.me, "until": round(time.time() + LEASE_S, 1)}
+        self.store.set_run_tag(self.run_id, tag.WRITER_LEASE, json.dumps(lease))
+
+    def _renew(self) -> None:
+        while not self._stop.wait(LEASE_S / 3):
+            try:
+                self._write()
+            except Exception:  # the server is away a moment: the next renewal may reach it
+                continue
+
+    def release(self) -> None:
+        self._stop.set()
+        if self._renewer is not None:
+            self._renewer.join(timeout=LEASE_S / 3 + 5)
+            self._renewer = None
+            with contextlib.suppress(Exception):  # the server is away: the lease just expires
+                self.store.delete_run_tag(self.run_id, tag.WRITER_LEASE)
 
 
 def settle_unrecorded_failures(store: TrackingStore) -> list[str]:

@@ -7,6 +7,7 @@ once, and so that nothing global leaks between runs in one process.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import logging
@@ -320,6 +321,8 @@ class TrackingStore:
     def __init__(self, tracking_uri: str | None = None) -> None:
         # MLflow prints run URLs to stdout for http stores; stdout is for scripts here.
         os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+        # nor its download bars (a checkpoint fetched from a server): ours say what happens
+        os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
         # Its sqlite layer logs schema migrations and every failed statement with a
         # traceback; a failure reaches the user as one line of ours instead.
         logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)
@@ -446,6 +449,18 @@ class TrackingStore:
 
     def experiment_name(self, experiment_id: str) -> str:
         return self.client.get_experiment(experiment_id).name
+
+    def run_tag(self, run_id: str, key: str) -> str | None:
+        return self.client.get_run(run_id).data.tags.get(key)
+
+    def set_run_tag(self, run_id: str, key: str, value: str) -> None:
+        self.client.set_tag(run_id, key, value)
+
+    def delete_run_tag(self, run_id: str, key: str) -> None:
+        from mlflow.exceptions import MlflowException
+
+        with contextlib.suppress(MlflowException):  # already gone
+            self.client.delete_tag(run_id, key)
 
     def set_status(self, run_id: str, status: str) -> None:
         """Ends a run another process left open (a sweep trial it interrupted)."""

@@ -32,6 +32,7 @@ DERIVED = "mbrl.derived"  # the config addresses derived from the task ("auto"),
 CHECKPOINT_DIR = "mbrl.checkpoint_dir"
 LAST_CHECKPOINT = "mbrl.last_checkpoint"
 RESUMED_FROM = "mbrl.resumed_from"
+WRITER_LEASE = "mbrl.writer_lease"  # JSON: who writes the run, until when (tracking servers)
 TARGET_REACHED = "mbrl.target_reached"
 
 # the stage cache
