@@ -12,6 +12,7 @@ observation shape, then times, with every file fsynced as a run does:
 - `next_checkpoint_s`: the checkpoint after `--new` more frames (one new chunk + model),
   what each further checkpoint of the run costs.
 Bytes written are beside each. The figures depend on the disk: compare them in one run.
+Its record: benchmarks/measurements/checkpoint-cost.json (not a row of the results table).
 """
 
 from __future__ import annotations
