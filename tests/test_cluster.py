@@ -204,3 +204,44 @@ def test_a_ray_trial_whose_node_is_lost_resumes_on_another_node(
         metric_differences(run_tree_metrics(store, reference_id), run_tree_metrics(store, run_id))
         == []
     )
+
+
+def test_a_checkpoint_copy_that_failed_is_made_good_by_the_next(tmp_path: Path) -> None:
+    """The server away during one upload: the next push sends the chunks the copy lacks,
+    so the copy's LATEST never names a checkpoint whose replay is not all there."""
+    from mbrl_cli.loop.state import LoopState
+    from mbrl_cli.pipeline.checkpoint import Position, RunCopy, write_checkpoint
+    from tests.systems import linear_episodes
+
+    class FlakyRun:
+        def __init__(self) -> None:
+            self.there: set[str] = set()
+            self.away = True
+
+        def list_artifacts(self, folder: str) -> list[str]:
+            return []
+
+        def log_files(self, root: Path, files: list[Path], under: str) -> None:
+            if self.away:
+                raise ConnectionError("server away")
+            self.there |= {f"{under}/{p.relative_to(root).as_posix()}" for p in files}
+
+        def delete_artifacts(self, path: str) -> bool:
+            self.there = {p for p in self.there if not p.startswith(path)}
+            return True
+
+    run, root = FlakyRun(), tmp_path / "ckpt"
+    copy = RunCopy(run, root)  # type: ignore[arg-type]
+    state = LoopState.fresh(0)
+    replay = linear_episodes(2, 10)
+    state.produce("dataset", replay, "collect")
+    first = write_checkpoint(root, state, Position(1), metric_counts={}, last_metrics={})
+    with pytest.raises(ConnectionError):
+        copy.push(first)
+    run.away = False
+    replay.extend(linear_episodes(2, 10, seed=1))
+    second = write_checkpoint(root, state, Position(2), metric_counts={}, last_metrics={})
+    copy.push(second)
+    chunks = {p.name for p in (root / "chunks").glob("*.npz")}
+    assert len(chunks) == 2 and {f"checkpoint/chunks/{c}" for c in chunks} <= run.there
+    assert "checkpoint/LATEST" in run.there and "checkpoint/ckpt-000002/state.json" in run.there

@@ -282,12 +282,26 @@ def load_checkpoint(folder: Path, device: Any) -> Restored:
 REMOTE = "checkpoint"
 
 
-def copy_to_run(run: RunLog, root: Path, written: Written) -> None:
-    """Uploads what `written` added, points the copy's LATEST at it, drops what it removed."""
-    run.log_files(root, written.new_files, REMOTE)
-    run.log_files(root, [root / LATEST], REMOTE)
-    for gone in written.removed:
-        run.delete_artifacts(f"{REMOTE}/{gone}")
+class RunCopy:
+    """Keeps the run's checkpoint copy in its artifacts up to date. Each push uploads the
+    new checkpoint's own files and whichever of its chunks the copy lacks (so a push that
+    failed, the server away a moment, is made good by the next), then LATEST."""
+
+    def __init__(self, run: RunLog, root: Path) -> None:
+        self.run, self.root = run, root
+        self._chunks_there: set[str] | None = None  # the chunk files the copy holds
+
+    def push(self, written: Written) -> None:
+        if self._chunks_there is None:
+            self._chunks_there = set(self.run.list_artifacts(f"{REMOTE}/{CHUNKS}"))
+        missing = sorted(referenced_chunks(written.folder) - self._chunks_there)
+        own = sorted(p for p in written.folder.rglob("*") if p.is_file())
+        self.run.log_files(self.root, [self.root / CHUNKS / n for n in missing] + own, REMOTE)
+        self._chunks_there |= set(missing)
+        self.run.log_files(self.root, [self.root / LATEST], REMOTE)
+        for gone in written.removed:
+            if self.run.delete_artifacts(f"{REMOTE}/{gone}") and gone.startswith(f"{CHUNKS}/"):
+                self._chunks_there.discard(gone.removeprefix(f"{CHUNKS}/"))
 
 
 def fetch_from_run(store: TrackingStore, run_id: str, root: Path) -> str | None:

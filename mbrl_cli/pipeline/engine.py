@@ -30,7 +30,8 @@ from mbrl_cli.pipeline.cache import StageCache
 from mbrl_cli.pipeline.checkpoint import (
     REMOTE,
     Position,
-    copy_to_run,
+    RunCopy,
+    Written,
     fetch_from_run,
     latest_checkpoint,
     load_checkpoint,
@@ -135,6 +136,7 @@ class Runner:
         self._failing: RunLog | None = None
         self._checkpoints: Path | None = None  # the checkpoint folder of a pipeline run
         self._lease: RunLease | None = None  # with a tracking server: who writes the run
+        self._run_copy: RunCopy | None = None  # with a tracking server: the checkpoints' copy
         self._writer: WriterLock | None = None
         self._last_checkpoint_steps = 0
         self.budget = TimeBudget(store)  # restarted when a run opens
@@ -302,11 +304,24 @@ class Runner:
                 f"the last one loadable: {previous.name if previous else 'none'}"
             ) from exc
         if self.store.is_remote:  # where any machine that reaches the server finds it
-            copy_to_run(self.runs.opened_root, self._checkpoints, written)
+            self._copy_checkpoint(written)
         self._last_checkpoint_steps = self.state.env_steps
         self.runs.opened_root.set_tags(
             {tag.LAST_CHECKPOINT: f"{written.folder.name} at {self.state.env_steps} env steps"}
         )
+
+    def _copy_checkpoint(self, written: Written) -> None:
+        """The checkpoint into the run's artifacts; a server away a moment costs the copy
+        one checkpoint (the next push makes it good), not the run."""
+        assert self._checkpoints is not None
+        if self._run_copy is None:
+            self._run_copy = RunCopy(self.runs.opened_root, self._checkpoints)
+        try:
+            self._run_copy.push(written)
+        except Exception as exc:
+            stderr.print(f"[yellow]note:[/] the checkpoint's copy on the tracking server is "
+                         f"behind ({cause(exc, 160)}); the next checkpoint tries again",
+                         highlight=False)  # fmt: skip
 
     def _run_step(self, step: StageStep, *, cacheable: bool = False, in_loop: bool = False) -> None:
         with self.budget.spend("tracking"):  # opened on a stage's first step

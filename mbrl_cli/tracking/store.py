@@ -250,6 +250,11 @@ class RunLog:
             place = under if folder == "." else f"{under}/{folder}"
             self.store.client.log_artifact(self.run_id, str(path), artifact_path=place)
 
+    def list_artifacts(self, folder: str) -> list[str]:
+        """The names of the files in artifact folder `folder` (none when it is missing)."""
+        return [Path(a.path).name for a in self.store.client.list_artifacts(self.run_id, folder)
+                if not a.is_dir]  # fmt: skip
+
     def delete_artifacts(self, path: str) -> bool:
         """Removes artifact `path` where the artifact store allows it; whether it could."""
         from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
