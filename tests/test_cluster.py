@@ -89,8 +89,11 @@ def test_a_writer_lease_is_taken_over_only_when_its_holder_is_gone(client) -> No
     dead = subprocess.Popen(["true"])
     dead.wait()
     for holder, left in [(f"pid {dead.pid} on {socket.gethostname()}", 60),
-                         ("pid 4242 on another-node", -1)]:  # fmt: skip
-        held_by(holder, left)
+                         ("pid 4242 on another-node", -1), (None, 0)]:  # fmt: skip
+        if holder is None:  # a tag edited by hand is no lease
+            client.set_tag(run_id, "mbrl.writer_lease", "not a lease")
+        else:
+            held_by(holder, left)
         lease = RunLease(store, run_id)
         lease.acquire()
         assert (

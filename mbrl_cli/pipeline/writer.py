@@ -121,11 +121,18 @@ class RunLease:
         self._stop = threading.Event()
         self._renewer: threading.Thread | None = None
 
+    def _held(self) -> dict:
+        """The lease as the tag has it; a tag that is not one (edited by hand) is none."""
+        try:
+            held = json.loads(self.store.run_tag(self.run_id, tag.WRITER_LEASE) or "{}")
+            return {"holder": str(held["holder"]), "until": float(held["until"])}
+        except (ValueError, KeyError, TypeError):
+            return {}
+
     def acquire(self) -> None:
-        current = self.store.run_tag(self.run_id, tag.WRITER_LEASE)
-        if current:
-            held = json.loads(current)
-            left = float(held["until"]) - time.time()
+        held = self._held()
+        if held:
+            left = held["until"] - time.time()
             if held["holder"] != self.me and left > 0 and not _holder_is_dead_here(held["holder"]):
                 raise UserError(
                     f"run {self.run_id} is being written by {held['holder']} (its lease, renewed "
@@ -134,7 +141,7 @@ class RunLease:
                 )
         self._write()
         time.sleep(0.5)  # two takers at once: the last write wins, the other sees it and yields
-        held = json.loads(self.store.run_tag(self.run_id, tag.WRITER_LEASE) or "{}")
+        held = self._held()
         if held.get("holder") != self.me:
             raise UserError(f"run {self.run_id} was just taken by {held.get('holder')}: "
                             "it is being resumed elsewhere")  # fmt: skip
