@@ -166,10 +166,14 @@ def _write_staged(
 
 def referenced_chunks(folder: Path) -> set[str]:
     """The chunk files a checkpoint's episodes are made of."""
-    names: set[str] = set()
+    return set(_chunk_digests(folder))
+
+
+def _chunk_digests(folder: Path) -> dict[str, str]:
+    digests: dict[str, str] = {}
     for listing in folder.glob(f"artifacts/*/{CHUNK_LIST}"):
-        names |= {entry["file"] for entry in json.loads(listing.read_text())}
-    return names
+        digests.update({e["file"]: e["sha256"] for e in json.loads(listing.read_text())})
+    return digests
 
 
 def write_checkpoint(
@@ -318,9 +322,11 @@ def fetch_from_run(store: TrackingStore, run_id: str, root: Path) -> str | None:
     shutil.rmtree(root / name, ignore_errors=True)
     shutil.move(store.fetch_artifact(f"runs:/{run_id}/{REMOTE}/{name}"), root / name)
     (root / CHUNKS).mkdir(exist_ok=True)
-    for chunk in sorted(referenced_chunks(root / name)):
-        if not (root / CHUNKS / chunk).is_file():
+    for chunk, digest in sorted(_chunk_digests(root / name).items()):
+        here = root / CHUNKS / chunk
+        if not here.is_file() or file_digest(here) != digest:  # (a killed writer's leftover)
             fetched = store.fetch_artifact(f"runs:/{run_id}/{REMOTE}/{CHUNKS}/{chunk}")
-            shutil.move(fetched, root / CHUNKS / chunk)
+            here.unlink(missing_ok=True)
+            shutil.move(fetched, here)
     point_latest(root, name)
     return name
