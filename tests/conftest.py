@@ -75,6 +75,15 @@ def cli(tracking_uri: str):
     return invoke
 
 
+def client_beside(tracking_uri: str):
+    """A client on a store that a child process may be creating at this moment: two
+    processes migrating one fresh sqlite file collide (duplicate column), so it goes
+    through mbrl's store, which creates and migrates the file under a lock."""
+    from mbrl_cli.tracking import TrackingStore
+
+    return TrackingStore(tracking_uri).client
+
+
 def running_runs(client) -> list:
     experiments = [e.experiment_id for e in client.search_experiments()]
     return client.search_runs(experiments, filter_string="attributes.status = 'RUNNING'")

@@ -16,7 +16,7 @@ from mlflow.tracking import MlflowClient
 
 from mbrl_cli.tracking import TrackingStore
 from mbrl_cli.tracking.compare import metric_differences, run_tree_metrics
-from tests.conftest import TINY, wait_for_runs
+from tests.conftest import TINY, client_beside, wait_for_runs
 from tests.test_faults import RESUMABLE, _finish, _mbrl
 
 
@@ -139,7 +139,7 @@ def test_a_trial_whose_process_dies_is_retried_from_its_last_checkpoint(tmp_path
          "--tracking-uri", tracking_uri, "--experiment", "retry", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    client = MlflowClient(tracking_uri)
+    client = client_beside(tracking_uri)
     run_id = _wait_for_trial_checkpoint(client, "retry", sweep)
     _trial_process("mbrl.sweep_trial=0").kill()
     out, err = sweep.communicate(timeout=300)

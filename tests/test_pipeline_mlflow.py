@@ -11,12 +11,11 @@ from pathlib import Path
 import mlflow
 import numpy as np
 import pytest
-from mlflow.tracking import MlflowClient
 
 from mbrl_cli.data import Episodes
 from mbrl_cli.stages import STAGES
 from mbrl_cli.tracking.compare import is_timing_metric
-from tests.conftest import RANDOM, TINY, running_runs, wait_for_runs
+from tests.conftest import RANDOM, TINY, client_beside, running_runs, wait_for_runs
 
 
 def _children(client, run) -> list:
@@ -171,7 +170,7 @@ def test_sigterm_marks_runs_killed(tmp_path: Path) -> None:
          "--tracking-uri", tracking_uri, "--experiment", "sigterm-test"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    client = MlflowClient(tracking_uri)
+    client = client_beside(tracking_uri)
     fitting = lambda runs: any(r.data.tags.get("mbrl.stage") == "fit-model" for r in runs)  # noqa: E731
     experiment = wait_for_runs(client, "sigterm-test", fitting, job)
     job.send_signal(signal.SIGTERM)

@@ -18,7 +18,7 @@ from mlflow.tracking import MlflowClient
 
 from mbrl_cli.sweep.grid import parse_grid, split_values
 from mbrl_cli.tracking.tags import REUSED_FROM as REUSED_TAG
-from tests.conftest import TINY, _free_port, wait_for_http, wait_for_runs
+from tests.conftest import TINY, _free_port, client_beside, wait_for_http, wait_for_runs
 
 GRID = ["plan.horizon=2,3", "plan.method=mppi,cem", "seed=0"]
 SWEPT = [w for w in TINY if not w.startswith("plan.horizon=")]  # the grid sets the horizon
@@ -170,7 +170,7 @@ def test_ctrl_c_stops_a_sweep_and_marks_unfinished_trials_killed(tmp_path: Path)
          "--experiment", "sweep-interrupt"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    client = MlflowClient(tracking_uri)
+    client = client_beside(tracking_uri)
     started = lambda runs: any(r.data.tags.get("mbrl.sweep_trial") == "0" for r in runs)  # noqa: E731
     experiment = wait_for_runs(client, "sweep-interrupt", started, sweep)
     time.sleep(2)
