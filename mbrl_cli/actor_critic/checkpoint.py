@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -39,13 +40,7 @@ class ActorCheckpoint:
     def save(self, directory: Path) -> Path:
         directory.mkdir(parents=True, exist_ok=True)
         path = directory / FILE_NAME
-        payload = {
-            **format_stamp(),
-            "actor_config": self.agent.cfg.model_dump(mode="json"),
-            "agent": self.agent.state_dict(),
-            "world_model": self.world.payload(),
-        }
-        torch.save(payload, path)
+        torch.save(self.payload(), path)
         write_meta(path, self.kind)
         return path
 
@@ -57,14 +52,26 @@ class ActorCheckpoint:
             payload = torch.load(file, map_location=device, weights_only=True)
         except Exception as exc:
             raise UserError(f"actor checkpoint {file} cannot be read ({cause(exc)})") from None
-        check_format(payload, f"actor checkpoint {file}")
-        world = ModelCheckpoint.from_payload(payload["world_model"], device, f"in actor {file}")
+        return cls.from_payload(payload, device, f"actor checkpoint {file}")
+
+    def payload(self) -> dict[str, Any]:
+        return {
+            **format_stamp(),
+            "actor_config": self.agent.cfg.model_dump(mode="json"),
+            "agent": self.agent.state_dict(),
+            "world_model": self.world.payload(),
+        }
+
+    @classmethod
+    def from_payload(
+        cls, payload: dict[str, Any], device: torch.device | str, where: str = "actor checkpoint"
+    ) -> ActorCheckpoint:
+        check_format(payload, where)
+        world = ModelCheckpoint.from_payload(payload["world_model"], device, f"in {where}")
         try:
             cfg = ActorConfig.model_validate(payload["actor_config"])
             checkpoint = cls.fresh(cfg, world, torch.device(device))
             checkpoint.agent.load_state_dict(payload["agent"])
         except Exception as exc:
-            raise UserError(
-                f"actor checkpoint {file} does not match its config ({cause(exc)})"
-            ) from None
+            raise UserError(f"{where} does not match its config ({cause(exc)})") from None
         return checkpoint

@@ -80,6 +80,13 @@ class EvaluateConfig(Section):
         "batched call per step. The random draws differ from one episode at a time, so "
         "returns differ within noise.",
     )
+    overlap: bool | Literal["auto"] = Field(
+        "auto",
+        description="Inside a loop, evaluate in a worker process on a snapshot of the model "
+        "while the loop collects and fits on (the threads are split between the two); the "
+        "results are logged at the real-step count they measure. auto: on for planner "
+        "evaluations on a CPU with 2+ threads, without loop.stop_at_target.",
+    )
     video: bool = Field(False, description="Log a GIF of the first evaluation episode.")
     video_fps: int = Field(20, ge=1, le=60, description="Frames per second of the GIF.")
 

@@ -11,6 +11,7 @@ from typing import Any
 from mbrl_cli.config.schema import RunConfig
 from mbrl_cli.console import Bar, progress_bar
 from mbrl_cli.envs import EnvSpec, MbrlEnv
+from mbrl_cli.loop.background import BackgroundWork
 from mbrl_cli.loop.state import LoopState
 
 
@@ -57,6 +58,7 @@ class StageContext:
     stage: str
     in_loop: bool = False  # run by a loop block, not once
     status: str = ""  # where the pipeline is ("pass 3/5 · 600/1,000 real steps · eval -149.6")
+    background: BackgroundWork | None = None  # where in-loop evaluations run, when overlapped
 
     def progress(self, label: str, total: int, unit: str = "") -> AbstractContextManager[Bar]:
         """A progress bar for one of the stage's loops, after the pipeline's status."""

@@ -30,6 +30,10 @@ class LoopState:
     artifact_keys: dict[str, str | None] = field(default_factory=dict)
     """Identity of each artifact for the stage cache; None when no key can vouch for it."""
     evaluations: list[Evaluation] = field(default_factory=list)
+    pending_evaluations: list[int] = field(default_factory=list)
+    """Real-step counts of evaluations running in the background on the current artifacts."""
+    versions: dict[str, int] = field(default_factory=dict)
+    """How many times each artifact was produced: which model a background job has."""
 
     @classmethod
     def fresh(cls, seed: int) -> LoopState:
@@ -38,6 +42,12 @@ class LoopState:
     def produce(self, name: str, value: Any, stage: str) -> None:
         self.artifacts[name] = value
         self.producers[name] = stage
+        self.versions[name] = self.versions.get(name, 0) + 1
+
+    def add_evaluation(self, evaluation: Evaluation) -> None:
+        """In real-step order: a background evaluation may come back after a later one ran."""
+        self.evaluations.append(evaluation)
+        self.evaluations.sort(key=lambda e: e.env_steps)
 
     @property
     def last_evaluation(self) -> Evaluation | None:

@@ -151,6 +151,7 @@ def _write_staged(
         "artifact_keys": state.artifact_keys,
         "artifact_kinds": {k: v.kind for k, v in state.artifacts.items()},
         "evaluations": [asdict(e) for e in state.evaluations],
+        "pending_evaluations": state.pending_evaluations,
         "loop_rng": state.rng.bit_generator.state,
         "rng": capture_rng(),
         "metric_counts": metric_counts,
@@ -258,6 +259,7 @@ def load_checkpoint(folder: Path, device: Any) -> Restored:
     state.producers = dict(payload["producers"])
     state.artifact_keys = dict(payload["artifact_keys"])
     state.evaluations = [Evaluation(**e) for e in payload["evaluations"]]
+    state.pending_evaluations = [int(s) for s in payload.get("pending_evaluations", [])]
     for artifact in payload["artifact_kinds"]:
         saved = folder / "artifacts" / artifact
         if (saved / CHUNK_LIST).is_file():

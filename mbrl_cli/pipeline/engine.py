@@ -25,6 +25,7 @@ from mbrl_cli.data.digests import META_NAME, read_meta
 from mbrl_cli.envs import EnvSpec, MbrlEnv, make_env
 from mbrl_cli.errors import UserError, cause
 from mbrl_cli.loop import LoopState, StageContext, StageLog
+from mbrl_cli.loop.background import BackgroundWork
 from mbrl_cli.pipeline.budget import TimeBudget, share_line
 from mbrl_cli.pipeline.cache import StageCache
 from mbrl_cli.pipeline.checkpoint import (
@@ -42,6 +43,7 @@ from mbrl_cli.pipeline.runs import RunBook
 from mbrl_cli.pipeline.spec import LoopBlock, Pipeline, StageStep
 from mbrl_cli.pipeline.writer import RunLease, WriterLock
 from mbrl_cli.stages import STAGES
+from mbrl_cli.stages.evaluate import resubmit_pending
 from mbrl_cli.tracking import RunLog, TrackingStore
 from mbrl_cli.tracking import tags as tag
 from mbrl_cli.tracking.store import FAILED, FINISHED, KILLED
@@ -138,6 +140,7 @@ class Runner:
         self._lease: RunLease | None = None  # with a tracking server: who writes the run
         self._run_copy: RunCopy | None = None  # with a tracking server: the checkpoints' copy
         self._writer: WriterLock | None = None
+        self._background: BackgroundWork | None = None  # overlapped in-loop evaluations
         self._last_checkpoint_steps = 0
         self.budget = TimeBudget(store)  # restarted when a run opens
         self._stop_system_metrics: Callable[[], None] = lambda: None
@@ -241,7 +244,43 @@ class Runner:
         return self._envs[role]
 
     # -- execution ------------------------------------------------------------------
+    def _overlaps_evaluation(self, pipeline: Pipeline) -> bool:
+        """Whether in-loop evaluations run in a worker (`evaluate.overlap`)."""
+        import torch
+
+        cfg = self.config
+        loops = [step for step in pipeline.steps if isinstance(step, LoopBlock)]
+        in_loop = any(s.stage == "evaluate" for loop in loops for s in loop.steps)
+        if not in_loop or not cfg.evaluate.in_loop or cfg.evaluate.overlap is False:
+            return False
+        if cfg.evaluate.overlap is True:
+            return True
+        on_cpu = str(self.device).startswith("cpu")
+        return (cfg.evaluate.policy == "planner" and on_cpu and not cfg.loop.stop_at_target
+                and torch.get_num_threads() >= 2)  # fmt: skip
+
+    def _start_background(self, pipeline: Pipeline) -> None:
+        """Splits the threads between the loop and the evaluations' worker (half each; one
+        each on one thread), the same way on a resume, which has the same thread count."""
+        import torch
+
+        if not self._overlaps_evaluation(pipeline):
+            return
+        threads = torch.get_num_threads()
+        worker = max(1, threads // 2)
+        loop = max(1, threads - worker)
+        torch.set_num_threads(loop)
+        self._background = BackgroundWork(worker)
+        self.runs.opened_root.set_tags(
+            {tag.EVAL_OVERLAP: f"on: {loop} thread(s) for the loop, {worker} for evaluations"}
+        )
+        if self.state.pending_evaluations:  # in flight when the checkpoint was taken
+            step = StageStep("evaluate")
+            ctx = self._context(step, self.runs.stage("evaluate"), in_loop=True)
+            resubmit_pending(ctx, self._background)
+
     def _pipeline_body(self, pipeline: Pipeline, start: Position) -> None:
+        self._start_background(pipeline)
         once = [name for name in pipeline.stage_names() if pipeline.count(name) == 1]
         for index, step in enumerate(pipeline.steps):
             if index < start.block:
@@ -252,6 +291,7 @@ class Runner:
             else:
                 self._run_step(step, cacheable=step.stage in once)
                 self._maybe_checkpoint(Position(index + 1))
+        self._wait_for_background()
         self._log_final_metrics()
 
     def _run_loop(self, loop: LoopBlock, index: int, first: int) -> None:
@@ -269,8 +309,10 @@ class Runner:
                 raise UserError("the pipeline's loop spends no real env steps: check collect.steps")
             first = 0
             self._checkpoint(Position(index, 0))
-            if self.config.loop.stop_at_target and self._first_reach() is not None:
-                break
+            if self.config.loop.stop_at_target:
+                self._wait_for_background()
+                if self._first_reach() is not None:
+                    break
 
     # -- checkpoints ----------------------------------------------------------------
     def _maybe_checkpoint(self, position: Position) -> None:
@@ -281,8 +323,22 @@ class Runner:
         """Flushes every run first, so the checkpoint's metric counts are what the store holds."""
         if self._checkpoints is None:
             return
+        self._wait_for_background(keep_current=True)
         with self.budget.spend("checkpoint"):
             self._write_checkpoint(position)
+
+    def _wait_for_background(self, *, keep_current: bool = False) -> None:
+        """Takes in the finished evaluations, and waits for the unfinished; `keep_current`
+        leaves in flight those of the artifacts the loop still holds (a checkpoint records
+        them by their real-step count, and a resume runs them again)."""
+        if self._background is None:
+            return
+        versions = tuple(self.state.versions.get(n, 0) for n in ("model", "actor"))
+        with self.budget.spend("evaluate"):
+            self._failing = self.runs.stages.get("evaluate")
+            self._background.poll()
+            self._background.wait(keep=lambda key: keep_current and key[1] == versions)
+            self._failing = None
 
     def _write_checkpoint(self, position: Position) -> None:
         assert self._checkpoints is not None
@@ -324,6 +380,11 @@ class Runner:
                          highlight=False)  # fmt: skip
 
     def _run_step(self, step: StageStep, *, cacheable: bool = False, in_loop: bool = False) -> None:
+        if self._background is not None:  # evaluations that came back: logged now
+            with self.budget.spend("evaluate"):
+                self._failing = self.runs.stages.get("evaluate")
+                self._background.poll()
+                self._failing = None
         with self.budget.spend("tracking"):  # opened on a stage's first step
             run = self.runs.stage(step.stage)
         with self.budget.spend(STAGES[step.stage].time_part):
@@ -337,7 +398,16 @@ class Runner:
             return
         since = (self.state.env_steps, len(self.state.evaluations))
         self._failing = run
-        ctx = StageContext(
+        STAGES[step.stage].run(self._context(step, run, in_loop=in_loop))
+        self._failing = None
+        produced = [name for name, by in self.state.producers.items() if by == step.stage]
+        for name in produced:
+            self.state.artifact_keys[name] = None if key is None else f"{key}/{name}"
+        if key is not None:
+            self.cache.record(key, run, produced, self.state, since)
+
+    def _context(self, step: StageStep, run: RunLog, *, in_loop: bool) -> StageContext:
+        return StageContext(
             config=self.config,
             spec=self.spec,
             state=self.state,
@@ -348,14 +418,8 @@ class Runner:
             stage=step.stage,
             in_loop=in_loop,
             status=self._status(in_loop),
+            background=self._background,
         )
-        STAGES[step.stage].run(ctx)
-        self._failing = None
-        produced = [name for name, by in self.state.producers.items() if by == step.stage]
-        for name in produced:
-            self.state.artifact_keys[name] = None if key is None else f"{key}/{name}"
-        if key is not None:
-            self.cache.record(key, run, produced, self.state, since)
 
     def _log_final_metrics(self) -> None:
         last = self.state.last_evaluation
@@ -451,6 +515,8 @@ class Runner:
                 raise
             raise RunFailed(root.run_id, exc, unrecorded) from exc
         finally:
+            if self._background is not None:
+                self._background.close()
             self._stop_system_metrics()
             for env in self._envs.values():
                 env.close()

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 
+from mbrl_cli.config.schema import PlanConfig
 from mbrl_cli.errors import UserError
 from mbrl_cli.loop.context import StageContext
 from mbrl_cli.policies import Policy, RandomPolicy
@@ -15,27 +19,43 @@ POLICY_SECTIONS: dict[str, tuple[str, ...]] = {"random": (), "planner": ("plan",
 def build_policy(
     ctx: StageContext, name: str, rng: np.random.Generator, *, noise: float = 0.0
 ) -> Policy:
+    return make_policy(name, rng, stage=ctx.stage, plan=ctx.config.plan,
+                       action_dim=ctx.spec.action_dim, artifacts=ctx.state.artifacts,
+                       noise=noise)  # fmt: skip
+
+
+def make_policy(
+    name: str,
+    rng: np.random.Generator,
+    *,
+    stage: str,
+    plan: PlanConfig,
+    action_dim: int,
+    artifacts: Mapping[str, Any],
+    noise: float = 0.0,
+) -> Policy:
+    """The policy `name` over these artifacts (what a background evaluation holds)."""
     if name == "random":
-        return RandomPolicy(ctx.spec.action_dim, rng)
+        return RandomPolicy(action_dim, rng)
     if name == "planner":
         from mbrl_cli.policies.latent import PlanningPolicy
 
-        model = ctx.state.artifacts.get("model")
+        model = artifacts.get("model")
         if model is None:
-            raise UserError(f"{ctx.stage}: the planner needs a model (--model)")
-        actor = ctx.state.artifacts.get("actor")
+            raise UserError(f"{stage}: the planner needs a model (--model)")
+        actor = artifacts.get("actor")
         try:
-            return PlanningPolicy(model.model, ctx.config.plan, actor, rng, noise)
+            return PlanningPolicy(model.model, plan, actor, rng, noise)
         except ValueError as exc:
             raise UserError(f"plan.use_value: {exc}") from None
     if name == "actor":
         from mbrl_cli.policies.latent import ActorPolicy
 
-        actor = ctx.state.artifacts.get("actor")
+        actor = artifacts.get("actor")
         if actor is None:
-            raise UserError(f"{ctx.stage}: the actor policy needs an actor (--actor)")
+            raise UserError(f"{stage}: the actor policy needs an actor (--actor)")
         return ActorPolicy(actor)
-    raise UserError(f"{ctx.stage}.policy: unknown policy '{name}'")
+    raise UserError(f"{stage}.policy: unknown policy '{name}'")
 
 
 def policy_metrics(policy: Policy) -> dict[str, float]:

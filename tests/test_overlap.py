@@ -1,0 +1,89 @@
+"""In-loop evaluations overlapped with training (`evaluate.overlap`): a worker process on a
+snapshot of the model, its results logged at the real-step counts they measure."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from mbrl_cli.loop.background import BackgroundWork
+from mbrl_cli.pipeline.budget import PARTS
+from mbrl_cli.tracking import TrackingStore
+from mbrl_cli.tracking.compare import metric_differences, run_tree_metrics
+from tests.conftest import TINY
+from tests.test_faults import _finish, _mbrl
+
+# four passes of a TD-MPC loop, an evaluation after each fit, a checkpoint after each pass
+TDMPC = [*TINY, "loop.env_steps=400", "collect.steps=100", "model.updates=10",
+         "model.hidden=64", "checkpoint.every=100"]  # fmt: skip
+
+
+def test_background_work_hands_results_back_in_order_and_keeps_what_it_is_told() -> None:
+    work = BackgroundWork(threads=1)
+    got: list[float] = []
+    try:
+        for key, value in enumerate([4.0, 9.0, 16.0]):
+            work.submit(key, math.sqrt, value, got.append)
+        work.wait(keep=lambda key: key == 2)
+        assert got == [2.0, 3.0] and work.pending in ([2], [])
+        work.wait()
+        assert got == [2.0, 3.0, 4.0] and work.pending == []
+        work.submit("bad", math.sqrt, -1.0, got.append)
+        with pytest.raises(ValueError, match="math domain error"):
+            work.wait()
+    finally:
+        work.close()
+
+
+def test_overlapped_evaluations_log_what_in_process_ones_do(tmp_path: Path) -> None:
+    """One thread each (the loop's and the worker's), so the float sums are the same: every
+    metric history equal, evaluations included, and the time parts still add up."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    inline = _finish(_mbrl("run", "pendulum-tdmpc", *TDMPC, "evaluate.overlap=false", uri=uri))
+    overlapped = _finish(_mbrl("run", "pendulum-tdmpc", *TDMPC, "evaluate.overlap=true", uri=uri))
+    store = TrackingStore(uri)
+    assert (
+        metric_differences(run_tree_metrics(store, inline), run_tree_metrics(store, overlapped))
+        == []
+    )
+    run = store.get_run(overlapped)
+    assert run.tags["mbrl.eval_overlap"].startswith("on: 1 thread(s) for the loop")
+    assert "mbrl.eval_overlap" not in store.get_run(inline).tags
+    history = store.metric_history(overlapped, "eval/return_mean")
+    assert [point.step for point in history] == [200, 300, 400]
+    parts = sum(run.metrics[f"time/{part}_s"] for part in PARTS)
+    assert parts == pytest.approx(run.metrics["time/wall_s"], rel=0.05)
+
+
+def test_a_run_killed_with_an_evaluation_in_flight_resumes_to_the_same_metrics(
+    tmp_path: Path,
+) -> None:
+    """The checkpoint names the evaluation still running on the model it holds; the resumed
+    run measures it again and logs it once."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    overlap = [*TDMPC, "evaluate.overlap=true"]
+    reference = _finish(_mbrl("run", "pendulum-tdmpc", *overlap, uri=uri))
+    victim = _mbrl("run", "pendulum-tdmpc", *overlap, uri=uri)
+    checkpoints = tmp_path / "checkpoints"
+    deadline = time.monotonic() + 240
+    while not (found := list(checkpoints.glob("*/ckpt-000002/state.json"))):
+        assert victim.poll() is None, victim.stderr.read()[-2000:] if victim.stderr else ""
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    state = json.loads(found[0].read_text())
+    assert state["pending_evaluations"] == [state["env_steps"] - 100]  # after that pass's fit
+    killed = found[0].parent.parent.name
+    assert _finish(_mbrl("run", "--resume", killed, uri=uri)) == killed
+    store = TrackingStore(uri)
+    assert store.run_status(killed) == "FINISHED"
+    assert (
+        metric_differences(run_tree_metrics(store, reference), run_tree_metrics(store, killed))
+        == []
+    )
