@@ -87,3 +87,13 @@ def test_a_run_killed_with_an_evaluation_in_flight_resumes_to_the_same_metrics(
         metric_differences(run_tree_metrics(store, reference), run_tree_metrics(store, killed))
         == []
     )
+
+
+def test_overlap_and_device_take_auto_on_the_command_line(cli) -> None:
+    """Decided when the run starts (from the machine), not derived from the task."""
+    result = cli("config", "show", "pendulum-tdmpc", "evaluate.overlap=auto", "device=auto",
+                 store=False)  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "overlap: auto" in result.output
+    refused = cli("config", "show", "pendulum-tdmpc", "evaluate.overlap=sometimes", store=False)
+    assert refused.exit_code == 2 and "evaluate.overlap" in refused.output

@@ -22,6 +22,8 @@ from mbrl_cli.config.schema import EnvConfig, RunConfig
 from mbrl_cli.errors import UserError
 
 AUTO = "auto"
+# Keys whose `auto` is decided when the run starts, from the machine, not from the task.
+DECIDED_AT_LAUNCH = ("device", "evaluate.overlap")
 PROBE_EPISODES = 3  # random episodes that look for a termination
 
 
@@ -133,7 +135,7 @@ def _autos(tree: dict[str, Any], prefix: str = "") -> list[str]:
         address = f"{prefix}{key}"
         if isinstance(value, dict):
             found += _autos(value, f"{address}.")
-        elif value == AUTO:
+        elif value == AUTO and address not in DECIDED_AT_LAUNCH:
             found.append(address)
     return found
 

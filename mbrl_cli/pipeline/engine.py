@@ -141,6 +141,7 @@ class Runner:
         self._run_copy: RunCopy | None = None  # with a tracking server: the checkpoints' copy
         self._writer: WriterLock | None = None
         self._background: BackgroundWork | None = None  # overlapped in-loop evaluations
+        self._threads_alone = 1  # torch's threads with nothing in the background
         self._last_checkpoint_steps = 0
         self.budget = TimeBudget(store)  # restarted when a run opens
         self._stop_system_metrics: Callable[[], None] = lambda: None
@@ -270,6 +271,7 @@ class Runner:
         worker = max(1, threads // 2)
         loop = max(1, threads - worker)
         torch.set_num_threads(loop)
+        self._threads_alone = threads
         self._background = BackgroundWork(worker)
         self.runs.opened_root.set_tags(
             {tag.EVAL_OVERLAP: f"on: {loop} thread(s) for the loop, {worker} for evaluations"}
@@ -284,10 +286,13 @@ class Runner:
         once = [name for name in pipeline.stage_names() if pipeline.count(name) == 1]
         for index, step in enumerate(pipeline.steps):
             if index < start.block:
+                if isinstance(step, LoopBlock):  # resumed past the loop: as if it ended here
+                    self._end_background()
                 continue
             if isinstance(step, LoopBlock):
                 first = start.inner if index == start.block else 0
                 self._run_loop(step, index, first)
+                self._end_background()
             else:
                 self._run_step(step, cacheable=step.stage in once)
                 self._maybe_checkpoint(Position(index + 1))
@@ -326,6 +331,18 @@ class Runner:
         self._wait_for_background(keep_current=True)
         with self.budget.spend("checkpoint"):
             self._write_checkpoint(position)
+
+    def _end_background(self) -> None:
+        """After the loop: its evaluations in, and every thread back for the steps after it
+        (the last fit, the final evaluation), which nothing runs beside."""
+        if self._background is None:
+            return
+        import torch
+
+        self._wait_for_background()
+        self._background.close()
+        self._background = None
+        torch.set_num_threads(self._threads_alone)
 
     def _wait_for_background(self, *, keep_current: bool = False) -> None:
         """Takes in the finished evaluations, and waits for the unfinished; `keep_current`
