@@ -102,6 +102,7 @@ def test_a_writer_lease_is_taken_over_only_when_its_holder_is_gone(client) -> No
         lease.release()
         assert "mbrl.writer_lease" not in client.get_run(run_id).data.tags
     store.close()
+    client.set_terminated(run_id)  # the session store's other tests expect no RUNNING run
 
 
 # three loop passes with a checkpoint after each collect, so a kill lands mid-trial
