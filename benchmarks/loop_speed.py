@@ -1,7 +1,7 @@
 """Whole runs of the current tree against a git revision, side by side; prints JSON.
 
     python benchmarks/loop_speed.py --presets quickstart,pendulum-tdmpc --against 617820f
-        [--seeds 0,1,2] [--threads 2] [--override key=value ...] [--out FILE]
+        [--seeds 0,1,2] [--threads 2] [--override key=value ...] [--out FILE] [--resume]
 
 The revision is checked out into a temporary git worktree. For each preset and seed, one
 `mbrl run` of each tree runs in turn (current, revision, current, ...: alternating, so a
@@ -9,7 +9,10 @@ machine that slows down over the hour slows both alike), one at a time, each wit
 seed, thread count and overrides, into a store of its own. The JSON gives each run's wall
 time (the process, start to end) and steps to the preset's target, and per preset the
 median wall times, their ratio (revision / current: above 1 means the current tree is
-faster) and the median steps to target of each tree. Never run it beside another timed job.
+faster) and the median steps to target of each tree, and where the current tree's time
+went (its time/ metrics). Every finished run is appended to a state file
+(benchmarks/measurements/loop-speed-REV.jsonl) as it ends, so a killed comparison goes on
+with `--resume`, running only what is missing. Never run it beside another timed job.
 """
 
 from __future__ import annotations
@@ -42,19 +45,45 @@ def _run(tree: Path, preset: str, seed: int, threads: int, overrides: list[str],
     if done.returncode != 0:
         return {"seed": seed, "wall_s": wall, "error": done.stderr.strip().splitlines()[-1:]}
     summary = json.loads(done.stdout)
-    history = _history(tree, env, uri, summary["run_id"])
+    history, metrics = _records(tree, env, uri, summary["run_id"])
     return {"seed": seed, "wall_s": wall, "run_id": summary["run_id"], "history": history,
-            "final": summary["metrics"].get("final/eval_return_mean")}  # fmt: skip
+            "final": metrics.get("final/eval_return_mean"),
+            "time": {k: v for k, v in metrics.items() if k.startswith("time/")}}  # fmt: skip
 
 
-def _history(tree: Path, env: dict[str, str], uri: str, run_id: str) -> list[list[float]]:
-    """The run's eval/return_mean history, read with that tree's own mlflow client."""
+def _records(tree: Path, env: dict[str, str], uri: str, run_id: str) -> tuple[list, dict]:
+    """The run's eval/return_mean history and last metrics, read with that tree's mlflow."""
     script = ("import json, sys; from mlflow.tracking import MlflowClient; "
-              "h = MlflowClient(sys.argv[1]).get_metric_history(sys.argv[2], 'eval/return_mean'); "
-              "print(json.dumps([[m.step, m.value] for m in h]))")  # fmt: skip
+              "c = MlflowClient(sys.argv[1]); "
+              "h = c.get_metric_history(sys.argv[2], 'eval/return_mean'); "
+              "print(json.dumps([[[m.step, m.value] for m in h], "
+              "c.get_run(sys.argv[2]).data.metrics]))")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", script, uri, run_id], cwd=tree, env=env,
                          capture_output=True, text=True, check=True).stdout  # fmt: skip
-    return json.loads(out)
+    history, metrics = json.loads(out)
+    return history, metrics
+
+
+class State:
+    """Finished runs, one JSON line each, keyed by tree, preset and seed: what --resume reuses."""
+
+    def __init__(self, path: Path, resume: bool) -> None:
+        self.path = path
+        self.done: dict[str, dict] = {}
+        if resume and path.exists():
+            for line in path.read_text().splitlines():
+                entry = json.loads(line)
+                self.done[entry["key"]] = entry["result"]
+        elif path.exists():
+            path.unlink()
+
+    def add(self, key: str, result: dict) -> None:
+        if "error" in result:  # a failed run is run again on --resume
+            return
+        self.done[key] = result
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("a") as handle:
+            handle.write(json.dumps({"key": key, "result": result}) + "\n")
 
 
 def _target(tree: Path, preset: str, overrides: list[str]) -> float | None:
@@ -74,8 +103,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
     parser.add_argument("--override", action="append", default=[])
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--state", type=Path, help="default: measurements/loop-speed-REV.jsonl")
+    parser.add_argument("--resume", action="store_true", help="reuse the runs that finished")
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
+    measurements = ROOT / "benchmarks" / "measurements"
+    state = State(args.state or measurements / f"loop-speed-{args.against}.jsonl", args.resume)
     with tempfile.TemporaryDirectory(prefix="loop-speed-") as scratch:
         other = Path(scratch) / "against"
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q",
@@ -89,9 +122,14 @@ def main() -> None:
                 for seed in seeds:
                     order = ("current", "against") if seed % 2 == 0 else ("against", "current")
                     for name in order:
-                        store = Path(scratch) / f"{name}-{preset}-{seed}.db"
-                        runs[name].append(_run(trees[name], preset, seed, args.threads,
-                                               args.override, store))  # fmt: skip
+                        key = f"{name}/{preset}/{seed}"
+                        result = state.done.get(key)
+                        if result is None:
+                            store = Path(scratch) / f"{name}-{preset}-{seed}.db"
+                            result = _run(trees[name], preset, seed, args.threads,
+                                          args.override, store)  # fmt: skip
+                            state.add(key, result)
+                        runs[name].append(result)
                 entry: dict = {"preset": preset, "target": target}
                 for name, done in runs.items():
                     walls = [r["wall_s"] for r in done if "error" not in r]
