@@ -388,3 +388,27 @@ def test_a_failure_the_store_could_not_take_is_recorded_by_the_next_command(
     root = next(r for r in runs if "mlflow.parentRunId" not in r.data.tags)
     assert "No space left on device" in root.data.tags["mbrl.error"]
     assert "marked FAILED" not in cli("runs", "--limit", "1").stderr  # once
+
+
+def test_a_new_store_is_a_copy_of_the_migrated_schema_with_its_own_default_experiment(
+    tmp_path, monkeypatch
+) -> None:
+    """MLflow migrates a new sqlite file step by step (seconds); mbrl migrates one template
+    per machine and copies it. The copy is a full store: its default experiment is its own."""
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("MBRL_CACHE_DIR", str(cache))
+    stores = [TrackingStore(f"sqlite:///{tmp_path / name / 'mlflow.db'}") for name in "ab"]
+    (template,) = cache.glob("mlflow-*-schema.db")
+    for store, name in zip(stores, "ab", strict=True):
+        default = store.client.get_experiment("0")
+        assert default.name == "Default" and str(template.parent) not in default.artifact_location
+        run = store.start_run(store.experiment_id(f"exp-{name}"), "run")
+        run.log_metrics({"x": 1.0}, step=0)
+        run.finish()
+        assert store.get_run(run.run_id).metrics == {"x": 1.0}
+        store.close()
+    # a cache that cannot be written: the store is migrated in place, as MLflow does it
+    monkeypatch.setenv("MBRL_CACHE_DIR", str(template))  # a file, not a folder
+    store = TrackingStore(f"sqlite:///{tmp_path / 'c' / 'mlflow.db'}")
+    assert store.client.get_experiment("0").name == "Default"
+    store.close()

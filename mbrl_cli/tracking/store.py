@@ -168,6 +168,58 @@ def _file_lock(path: Path):
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
+SCHEMA_CACHE = "MBRL_CACHE_DIR"  # where the migrated empty store is kept (default ~/.cache/mbrl)
+
+
+def _cache_dir() -> Path:
+    if os.environ.get(SCHEMA_CACHE):
+        return Path(os.environ[SCHEMA_CACHE])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mbrl"
+
+
+def _schema_template() -> Path | None:
+    """An empty sqlite store at this mlflow's schema, migrated once per machine and version.
+
+    MLflow builds a new sqlite store by running every schema migration in turn (3 s here, a
+    tenth of the quickstart); a copy of an already migrated file is a few milliseconds. The
+    copy holds tables only: MLflow adds the default experiment, with the new store's own
+    artifact folder, when it opens it. None when the cache cannot be written or this mlflow
+    lacks the initializer (the store is then migrated the usual way)."""
+    import mlflow
+    import sqlalchemy
+
+    template = _cache_dir() / f"mlflow-{mlflow.__version__}-schema.db"
+    if template.is_file():
+        return template
+    try:
+        from mlflow.store.db.utils import _initialize_tables
+
+        with _file_lock(template.with_name(template.name + ".lock")):
+            if not template.is_file():
+                partial = template.with_name(f"{template.name}.{os.getpid()}.partial")
+                engine = sqlalchemy.create_engine(f"sqlite:///{partial}")
+                try:
+                    _initialize_tables(engine)
+                finally:
+                    engine.dispose()
+                os.replace(partial, template)
+    except Exception:  # an unwritable cache, another mlflow: migrate in place instead
+        return None
+    return template
+
+
+def _create_from_template(db: Path) -> None:
+    """A new sqlite store starts as a copy of the migrated template (under the store's lock)."""
+    if db.exists() and db.stat().st_size > 0:
+        return
+    template = _schema_template()
+    if template is None:
+        return
+    partial = db.with_name(f"{db.name}.{os.getpid()}.partial")
+    shutil.copyfile(template, partial)
+    os.replace(partial, db)
+
+
 class RunLog:
     """One MLflow run: params, tags, batched metrics, artifacts; finished exactly once."""
 
@@ -345,6 +397,7 @@ class TrackingStore:
             _check_local_store(db)
             try:
                 with _file_lock(db.with_name(db.name + ".lock")):  # creating, migrating the db
+                    _create_from_template(db)
                     self.client = _RetryingClient(MlflowClient(tracking_uri=self.uri))
                     self.client.search_experiments(max_results=1)
             except UserError:
