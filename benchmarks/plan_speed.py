@@ -2,6 +2,7 @@
 
     python benchmarks/plan_speed.py [--presets pendulum-tdmpc,invpendulum-pixels-tdmpc]
         [--threads 1] [--actions 30] [--override plan.samples=128 ...] [--side-by-side 5]
+        [--out benchmarks/speed/plan-speed.json]
 
 The preset's model and planner are built as its pipeline builds them (untrained: the
 cost of a plan depends on the shapes, not the weights) and act on one real observation
@@ -28,11 +29,13 @@ import platform
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
+from sample_efficiency import _machine  # this folder, on sys.path when run as a script
 from torch.utils.flop_counter import FlopCounterMode
-from world_models import matmul_gflops  # this folder, on sys.path when run as a script
+from world_models import matmul_gflops
 
 from mbrl_cli.envs import make_env
 from mbrl_cli.envs.derive import resolve_task_config
@@ -120,6 +123,7 @@ def main() -> None:
     parser.add_argument(
         "--side-by-side", type=int, default=1, help="also time one decision for this many episodes"
     )
+    parser.add_argument("--out", type=Path, help="also write the JSON here")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     rate = matmul_gflops(256, 512, 512, repeats=200)  # the planner's shape: 256 candidates
@@ -136,8 +140,13 @@ def main() -> None:
         "overrides": args.override,
         "camera_ms": CAMERA_MS,
         "presets": presets,
+        "machine": _machine(),
     }
-    print(json.dumps(report, indent=2))
+    text = json.dumps(report, indent=2)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+    print(text)
 
 
 if __name__ == "__main__":

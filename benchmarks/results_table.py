@@ -1,14 +1,18 @@
-"""The README's results table, generated from the benchmarks' JSON (never written by hand).
+"""The README's results and speed tables, generated from the benchmarks' JSON (never
+written by hand).
 
-    python benchmarks/results_table.py                  # print the Markdown table
-    python benchmarks/results_table.py --write README.md  # replace the table in the README
-    python benchmarks/results_table.py --check README.md  # exit 1 if the README's is stale
+    python benchmarks/results_table.py                  # print the Markdown tables
+    python benchmarks/results_table.py --write README.md  # replace the tables in the README
+    python benchmarks/results_table.py --check README.md  # exit 1 if the README's are stale
 
-Reads every `benchmarks/results/*.json` that `sample_efficiency.py --out` (one preset) or
-`suite.py --out` (a method on each task) wrote: one row per preset or task. A row holds
-what that run measured: steps to target per seed and their median, final returns, one
-seed's wall time and where it went, planning latency, and the machine, thread layout and
-commit it ran on.
+Results: every `benchmarks/results/*.json` that `sample_efficiency.py --out` (one preset)
+or `suite.py --out` (a method on each task) wrote, one row per preset or task: steps to
+target per seed and their median, final returns, one seed's wall time and where it went,
+planning latency, and the machine, thread layout and commit it ran on.
+
+Speed: `benchmarks/speed/loop-speed.json` (`loop_speed.py --out`: whole runs of this tree
+and an older revision, alternating) and `benchmarks/speed/plan-speed.json`
+(`plan_speed.py --out`: ms/action beside the matmul floor), one row per preset.
 """
 
 from __future__ import annotations
@@ -20,7 +24,9 @@ import sys
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
+SPEED = Path(__file__).resolve().parent / "speed"
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+SPEED_BEGIN, SPEED_END = "<!-- speed:begin -->", "<!-- speed:end -->"
 SHARES = (("collect", "time/collect_s"), ("fit", "time/fit_s"), ("actor", "time/actor_s"),
           ("eval", "time/evaluate_s"))  # fmt: skip
 COLUMNS = ("preset", "task", "target", "real steps to target, per seed", "median",
@@ -34,6 +40,11 @@ def _steps(value: float | int | None) -> str:
 
 def _minutes(seconds: float) -> str:
     return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def _machine_line(machine: dict, threads: str) -> str:
+    return (f"{machine.get('cores', '?')} cores ({machine.get('cpu', '?')}), {threads}; "
+            f"{machine.get('commit', '?')}, {machine.get('date', '?')}")  # fmt: skip
 
 
 def _split(runs: list[dict]) -> str:
@@ -64,15 +75,62 @@ def row(result: dict) -> list[str]:
         f"{_minutes(statistics.median(walls))} (median)" if walls else "-",
         _split(runs),
         f"{statistics.median(plan):.0f}" if plan else "-",
-        f"{machine.get('cores', '?')} cores ({machine.get('cpu', '?')}), {threads}; "
-        f"{machine.get('commit', '?')}, {machine.get('date', '?')}",
+        _machine_line(machine, threads),
     ]
 
 
-def table(results: list[dict]) -> str:
-    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + " --- |" * len(COLUMNS)]
-    lines += ["| " + " | ".join(row(r)) + " |" for r in results]
+def _markdown(columns: tuple[str, ...], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|" + " --- |" * len(columns)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def table(results: list[dict]) -> str:
+    return _markdown(COLUMNS, [row(r) for r in results])
+
+
+SPEED_COLUMNS = ("preset", "wall per run", "at {rev}", "speed-up", "median steps to target",
+                 "time split", "plan ms/action (matmul floor)", "measured on")  # fmt: skip
+
+
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def speed_table(folder: Path = SPEED) -> str:
+    """One row per preset: whole-run wall time against a revision, and planning latency
+    against its floor, each as measured (a preset only one benchmark ran has '-')."""
+    loop, plan = _json(folder / "loop-speed.json"), _json(folder / "plan-speed.json")
+    rev = loop.get("against", "?")
+    whole = {entry["preset"]: entry for entry in loop.get("results", [])}
+    planning = plan.get("presets", {})
+    rows = []
+    for preset in [*whole, *(p for p in planning if p not in whole)]:
+        entry, timed = whole.get(preset), planning.get(preset)
+        cells = [f"`{preset}`"] + ["-"] * 5
+        if entry is not None:
+            cur, old = entry["current"], entry["against"]
+            walls = [cur["median_wall_s"], old["median_wall_s"]]
+            cells[1:3] = [_minutes(w) if w else "-" for w in walls]
+            cells[3] = f"{entry['speedup']:.2f}x" if entry.get("speedup") else "-"
+            reached = (cur["median_steps_to_target"], old["median_steps_to_target"])
+            cells[4] = " / ".join(_steps(r) for r in reached)
+            cells[5] = _split(cur["runs"])
+        if timed is not None:
+            ratio = timed["ms_per_action"] / timed["floor_ms"]
+            cells.append(f"{timed['ms_per_action']:.1f} ({timed['floor_ms']:.1f}, {ratio:.1f}x)")
+        else:
+            cells.append("-")
+        where = []
+        if loop:
+            where.append(_machine_line(loop.get("machine", {}), f"{loop['threads']} threads"))
+        if plan and timed is not None:
+            commit = plan.get("machine", {}).get("commit", "?")
+            where.append(f"plans: {plan['threads']} threads, {commit}")
+        cells.append("; ".join(where) or "-")
+        rows.append(cells)
+    columns = tuple(c.format(rev=rev) for c in SPEED_COLUMNS)
+    return _markdown(columns, rows)
 
 
 def load(folder: Path = RESULTS) -> list[dict]:
@@ -85,9 +143,15 @@ def load(folder: Path = RESULTS) -> list[dict]:
     return results
 
 
-def replaced(readme: str, generated: str) -> str:
-    start, end = readme.index(BEGIN) + len(BEGIN), readme.index(END)
-    return readme[:start] + "\n" + generated + "\n" + readme[end:]
+def replaced(readme: str, generated: str, begin: str = BEGIN, end: str = END) -> str:
+    start, stop = readme.index(begin) + len(begin), readme.index(end)
+    return readme[:start] + "\n" + generated + "\n" + readme[stop:]
+
+
+def rendered(readme: str) -> str:
+    """The README with both tables as the JSON says."""
+    text = replaced(readme, table(load()))
+    return replaced(text, speed_table(), SPEED_BEGIN, SPEED_END)
 
 
 def main() -> None:
@@ -96,16 +160,15 @@ def main() -> None:
     group.add_argument("--write", type=Path, help="replace the table in this file")
     group.add_argument("--check", type=Path, help="exit 1 if this file's table is stale")
     args = parser.parse_args()
-    generated = table(load())
     if args.write is not None:
-        args.write.write_text(replaced(args.write.read_text(), generated))
+        args.write.write_text(rendered(args.write.read_text()))
     elif args.check is not None:
         current = args.check.read_text()
-        if replaced(current, generated) != current:
-            print(f"{args.check}: the results table is stale; run --write", file=sys.stderr)
+        if rendered(current) != current:
+            print(f"{args.check}: a generated table is stale; run --write", file=sys.stderr)
             sys.exit(1)
     else:
-        print(generated)
+        print(table(load()) + "\n\n" + speed_table())
 
 
 if __name__ == "__main__":

@@ -710,7 +710,8 @@ def _stop_requested(signum: int, frame: Any) -> None:
 
 def main(argv: list[str] | None = None) -> Any:
     if os.environ.get("MBRL_TRIAL_PARENT", "").isdigit():  # a sweep's trial: dies with it
-        from mbrl_cli.sweep.executors import PARENT_ENV, die_with_parent
+        from mbrl_cli.processes import die_with_parent
+        from mbrl_cli.sweep.executors import PARENT_ENV
 
         die_with_parent(int(os.environ.pop(PARENT_ENV)))
     # Ctrl-C must reach the runs (KILLED) even when a parent started us with SIGINT ignored;

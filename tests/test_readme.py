@@ -63,14 +63,14 @@ def test_the_readme_is_a_short_users_document() -> None:
     assert size <= 15 * 1024, f"README.md is {size / 1024:.1f} KB; keep it under 15 KB"
 
 
-def test_the_readme_results_table_is_the_generated_one() -> None:
+def test_the_readme_results_and_speed_tables_are_the_generated_ones() -> None:
     sys.path.insert(0, str(ROOT / "benchmarks"))
     try:
         import results_table
     finally:
         sys.path.remove(str(ROOT / "benchmarks"))
     text = README.read_text()
-    assert results_table.replaced(text, results_table.table(results_table.load())) == text, (
+    assert results_table.rendered(text) == text, (
         "run python benchmarks/results_table.py --write README.md"
     )
 

@@ -11,7 +11,6 @@ the loop's own thread, at the points the loop polls.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import multiprocessing
 import os
 import signal
@@ -21,6 +20,8 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
 
+from mbrl_cli.processes import die_with_parent
+
 
 def _start_worker(threads: int, parent: int) -> None:
     """In the worker: its share of the cores; Ctrl-C is the parent's to handle; it dies
@@ -29,10 +30,7 @@ def _start_worker(threads: int, parent: int) -> None:
 
     torch.set_num_threads(threads)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-        if os.getppid() != parent:
-            os.kill(os.getpid(), signal.SIGKILL)
+    die_with_parent(parent)
 
 
 class BackgroundFailed(RuntimeError):

@@ -351,10 +351,17 @@ class Runner:
         if self._background is None:
             return
         versions = tuple(self.state.versions.get(n, 0) for n in ("model", "actor"))
+        self._take_background(wait=True, keep=lambda key: keep_current and key[1] == versions)
+
+    def _take_background(self, *, wait: bool, keep: Callable[[Any], bool] | None = None) -> None:
+        """Finished evaluations logged now, and with `wait` the unfinished but `keep`'s once
+        they finish; one that failed fails the evaluate run. Evaluation's time."""
+        assert self._background is not None
         with self.budget.spend("evaluate"):
             self._failing = self.runs.stages.get("evaluate")
             self._background.poll()
-            self._background.wait(keep=lambda key: keep_current and key[1] == versions)
+            if wait:
+                self._background.wait(keep=keep or (lambda key: False))
             self._failing = None
 
     def _write_checkpoint(self, position: Position) -> None:
@@ -398,10 +405,7 @@ class Runner:
 
     def _run_step(self, step: StageStep, *, cacheable: bool = False, in_loop: bool = False) -> None:
         if self._background is not None:  # evaluations that came back: logged now
-            with self.budget.spend("evaluate"):
-                self._failing = self.runs.stages.get("evaluate")
-                self._background.poll()
-                self._failing = None
+            self._take_background(wait=False)
         with self.budget.spend("tracking"):  # opened on a stage's first step
             run = self.runs.stage(step.stage)
         with self.budget.spend(STAGES[step.stage].time_part):

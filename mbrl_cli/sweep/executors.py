@@ -10,7 +10,6 @@ class here and an entry in `EXECUTORS`.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import os
 import shutil
 import signal
@@ -58,16 +57,6 @@ OnDone = Callable[[TrialOutcome], "Trial | None"]  # may return a trial to run a
 
 
 PARENT_ENV = "MBRL_TRIAL_PARENT"  # the pid a trial's process must not outlive
-
-
-def die_with_parent(parent_pid: int) -> None:
-    """Called first thing in a trial's process: it gets a SIGKILL when the process that
-    started it dies (a Ray worker lost with its node, a killed sweep), so no orphan goes on
-    writing a run that a retry resumes. Linux; elsewhere a no-op."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-        if os.getppid() != parent_pid:  # it died before the line above
-            os.kill(os.getpid(), signal.SIGKILL)
 
 
 def trial_env(threads: int) -> dict[str, str]:
