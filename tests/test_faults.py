@@ -398,7 +398,7 @@ def test_a_new_store_is_a_copy_of_the_migrated_schema_with_its_own_default_exper
     cache = tmp_path / "cache"
     monkeypatch.setenv("MBRL_CACHE_DIR", str(cache))
     stores = [TrackingStore(f"sqlite:///{tmp_path / name / 'mlflow.db'}") for name in "ab"]
-    (template,) = cache.glob("mlflow-*-schema.db")
+    (template,) = cache.glob("mlflow-*.db")
     for store, name in zip(stores, "ab", strict=True):
         default = store.client.get_experiment("0")
         assert default.name == "Default" and str(template.parent) not in default.artifact_location

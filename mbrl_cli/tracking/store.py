@@ -178,17 +178,23 @@ def _cache_dir() -> Path:
 
 
 def _schema_template() -> Path | None:
-    """An empty sqlite store at this mlflow's schema, migrated once per machine and version.
+    """An empty sqlite store at this mlflow's schema, migrated once per machine and schema.
 
     MLflow builds a new sqlite store by running every schema migration in turn (3 s here, a
     tenth of the quickstart); a copy of an already migrated file is a few milliseconds. The
     copy holds tables only: MLflow adds the default experiment, with the new store's own
     artifact folder, when it opens it. None when the cache cannot be written or this mlflow
-    lacks the initializer (the store is then migrated the usual way)."""
+    lacks the initializer (the store is then migrated the usual way). The file is named
+    by mlflow's version and its set of migrations, so another build never reuses it."""
+    import hashlib
+
     import mlflow
     import sqlalchemy
 
-    template = _cache_dir() / f"mlflow-{mlflow.__version__}-schema.db"
+    migrations = Path(mlflow.__file__).parent / "store" / "db_migrations" / "versions"
+    names = sorted(p.name for p in migrations.glob("*.py")) if migrations.is_dir() else []
+    schema = hashlib.sha256("\n".join(names).encode()).hexdigest()[:12]
+    template = _cache_dir() / f"mlflow-{mlflow.__version__}-{schema}.db"
     if template.is_file():
         return template
     try:
