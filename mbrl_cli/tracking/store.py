@@ -180,8 +180,8 @@ def _cache_dir() -> Path:
 def _schema_template() -> Path | None:
     """An empty sqlite store at this mlflow's schema, migrated once per machine and schema.
 
-    MLflow builds a new sqlite store by running every schema migration in turn (3 s here, a
-    tenth of the quickstart); a copy of an already migrated file is a few milliseconds. The
+    MLflow builds a new sqlite store by running every schema migration in turn (about 2 s
+    more than a copy here, on every new store); a copy takes milliseconds. The
     copy holds tables only: MLflow adds the default experiment, with the new store's own
     artifact folder, when it opens it. None when the cache cannot be written or this mlflow
     lacks the initializer (the store is then migrated the usual way). The file is named
@@ -206,9 +206,10 @@ def _schema_template() -> Path | None:
                 engine = sqlalchemy.create_engine(f"sqlite:///{partial}")
                 try:
                     _initialize_tables(engine)
+                    os.replace(partial, template)
                 finally:
                     engine.dispose()
-                os.replace(partial, template)
+                    partial.unlink(missing_ok=True)
     except Exception:  # an unwritable cache, another mlflow: migrate in place instead
         return None
     return template
