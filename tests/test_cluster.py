@@ -120,15 +120,17 @@ def _wait_for_trial_checkpoint(client: MlflowClient, experiment: str, process) -
     return next(r.info.run_id for r in runs if "mbrl.sweep_trial" in r.data.tags)
 
 
-def _trial_process(sweep_trial: str):
-    """The `mbrl run` process of the trial tagged `mbrl.sweep_trial=<sweep_trial>`."""
+def _trial_process(client: MlflowClient, run_id: str):
+    """The `mbrl run` process writing trial run `run_id`: a trial of this test's sweep (its
+    parent run), not one of a sweep another test worker runs at the same moment."""
     import psutil
 
+    sweep_run = client.get_run(run_id).data.tags["mlflow.parentRunId"]
     for process in psutil.process_iter(["cmdline"]):
         cmdline = process.info["cmdline"] or []
-        if "mbrl_cli" in cmdline and "run" in cmdline and sweep_trial in cmdline:
+        if "mbrl_cli" in cmdline and "run" in cmdline and sweep_run in cmdline:
             return process
-    raise AssertionError(f"no process for {sweep_trial}")
+    raise AssertionError(f"no process writes trial {run_id}")
 
 
 def test_a_trial_whose_process_dies_is_retried_from_its_last_checkpoint(tmp_path: Path) -> None:
@@ -142,7 +144,7 @@ def test_a_trial_whose_process_dies_is_retried_from_its_last_checkpoint(tmp_path
     )  # fmt: skip
     client = client_beside(tracking_uri)
     run_id = _wait_for_trial_checkpoint(client, "retry", sweep)
-    _trial_process("mbrl.sweep_trial=0").kill()
+    _trial_process(client, run_id).kill()
     out, err = sweep.communicate(timeout=300)
     assert sweep.returncode == 0, err[-3000:]
     assert "trial 0 lost" in err and "resuming run" in err
@@ -181,7 +183,7 @@ def test_a_ray_trial_whose_node_is_lost_resumes_on_another_node(
         )  # fmt: skip
         client = MlflowClient(mlflow_server)
         run_id = _wait_for_trial_checkpoint(client, "lost-node", sweep)
-        ancestors = {p.pid for p in _trial_process("mbrl.sweep_trial=0").parents()}
+        ancestors = {p.pid for p in _trial_process(client, run_id).parents()}
         (lost,) = [n for n in nodes if ancestors & {
             info.process.pid for infos in n.all_processes.values() for info in infos}]  # fmt: skip
         cluster.remove_node(lost, allow_graceful=False)
