@@ -165,32 +165,25 @@ class TDMPCModel(WorldModel):
             pick = torch.randperm(tc.num_q, device=q_next.device)[:2]
             v_next = q_next[pick].min(0).values.unflatten(0, (obs.shape[0], horizon))
             td_target = self._bounded(rewards + gamma * not_done * v_next, rewards)
-        # Only the latent rollout is sequential: the reward, Q and termination heads see
-        # every step of the window in one call each (H times fewer small matmuls).
         z = self.initial_latent(obs[:, 0])
-        zs = [z]
+        zs, consistency, reward_loss, value_loss, end_loss = [z], 0.0, 0.0, 0.0, 0.0
         for t in range(horizon):
-            zs.append(self.dynamics(torch.cat([z, actions[:, t]], dim=-1)))
-            z = zs[-1]
-        weights = tc.rho ** torch.arange(horizon, device=z.device, dtype=z.dtype)
-        starts = torch.stack(zs[:-1], 1)  # [B, H, L]: the latent each action is taken from
-        x = torch.cat([starts, actions], dim=-1).flatten(0, 1)
-        steps = (obs.shape[0], horizon)
-        ends = torch.stack(zs[1:], 1)  # [B, H, L]: where each action leads
-        consistency = (((ends - targets_z) ** 2).mean((0, 2)) * weights).sum()
-        r_raw = self.reward_head(x)[:, 0].unflatten(0, steps)
-        reward_loss = (((r_raw - symlog(rewards)) ** 2).mean(0) * weights).sum()
-        q_raw = self.q(x.expand(tc.num_q, *x.shape))[..., 0].unflatten(1, steps)  # [Q, B, H]
-        value_loss = (((q_raw - symlog(td_target)) ** 2).mean((0, 1)) * weights).sum()
-        end_loss = 0.0
-        if self.termination_head is not None:
-            end_logit = self.termination_head(ends.flatten(0, 1))[:, 0]
-            ended = batch["terminated"].float().flatten(0, 1)
-            # per step a mean over the batch, summed over the steps (unweighted, as before)
-            end_loss = horizon * F.binary_cross_entropy_with_logits(end_logit, ended)
+            weight = tc.rho**t
+            q_t = self._q_raw(z, actions[:, t])
+            value_loss = value_loss + weight * ((q_t - symlog(td_target[:, t])) ** 2).mean()
+            x = torch.cat([z, actions[:, t]], dim=-1)
+            r_raw = self.reward_head(x)[:, 0]
+            z = self.dynamics(x)
+            consistency = consistency + weight * ((z - targets_z[:, t]) ** 2).mean()
+            reward_loss = reward_loss + weight * ((r_raw - symlog(rewards[:, t])) ** 2).mean()
+            if self.termination_head is not None:
+                end_logit = self.termination_head(z)[:, 0]
+                ended = batch["terminated"][:, t].float()
+                end_loss = end_loss + F.binary_cross_entropy_with_logits(end_logit, ended)
+            zs.append(z)
         # Policy prior: maximize Q (scaled by its running range) plus entropy, on detached
         # latents, through detached Q weights so only pi learns from this term.
-        pz = starts.detach().flatten(0, 1)
+        pz = torch.stack(zs[:-1], 1).detach().flatten(0, 1)
         pi_a, log_prob = self._pi(pz, sample=True)
         q_pi = self._q_all(pz, pi_a, frozen=True).mean(0)
         if self.training:
