@@ -122,12 +122,12 @@ def speed_table(folder: Path = SPEED) -> str:
         else:
             cells.append("-")
         where = []
-        if loop:
+        if entry is not None:
             where.append(_machine_line(loop.get("machine", {}), f"{loop['threads']} threads"))
-        if plan and timed is not None:
-            commit = plan.get("machine", {}).get("commit", "?")
-            where.append(f"plans: {plan['threads']} threads, {commit}")
-        cells.append("; ".join(where) or "-")
+        if timed is not None:
+            where.append("plan: " + _machine_line(plan.get("machine", {}),
+                                                  f"{plan['threads']} threads"))  # fmt: skip
+        cells.append(" · ".join(where) or "-")
         rows.append(cells)
     columns = tuple(c.format(rev=rev) for c in SPEED_COLUMNS)
     return _markdown(columns, rows)

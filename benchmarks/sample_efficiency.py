@@ -208,8 +208,12 @@ def run_sac(env_id: str, seed: int, total_steps: int, target: float, success: bo
 
 def _machine() -> dict:
     """Where the figures were measured: wall times only compare on the same machine."""
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
+    commit = subprocess.run(  # the tree these benchmarks belong to, wherever they run from
+        ["git", "rev-parse", "--short", "HEAD"],
+        capture_output=True,
+        text=True,
+        check=False,
+        cwd=Path(__file__).resolve().parent,
     ).stdout.strip()
     cpu = next(
         (line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
