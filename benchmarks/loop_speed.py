@@ -27,7 +27,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from sample_efficiency import _machine, _median_steps, steps_to_target  # this folder
+from sample_efficiency import (  # this folder
+    State,
+    _machine,
+    _median_steps,
+    steps_to_target,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,28 +67,6 @@ def _records(tree: Path, env: dict[str, str], uri: str, run_id: str) -> tuple[li
                          capture_output=True, text=True, check=True).stdout  # fmt: skip
     history, metrics = json.loads(out)
     return history, metrics
-
-
-class State:
-    """Finished runs, one JSON line each, keyed by tree, preset and seed: what --resume reuses."""
-
-    def __init__(self, path: Path, resume: bool) -> None:
-        self.path = path
-        self.done: dict[str, dict] = {}
-        if resume and path.exists():
-            for line in path.read_text().splitlines():
-                entry = json.loads(line)
-                self.done[entry["key"]] = entry["result"]
-        elif path.exists():
-            path.unlink()
-
-    def add(self, key: str, result: dict) -> None:
-        if "error" in result:  # a failed run is run again on --resume
-            return
-        self.done[key] = result
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with self.path.open("a") as handle:
-            handle.write(json.dumps({"key": key, "result": result}) + "\n")
 
 
 def _target(tree: Path, preset: str, overrides: list[str]) -> float | None:

@@ -129,6 +129,29 @@ def run_jobs(
     return results
 
 
+class State:
+    """Finished runs, one JSON line each, by key (suite.py: kind/task/seed, loop_speed.py:
+    tree/preset/seed): what --resume reuses."""
+
+    def __init__(self, path: Path, resume: bool) -> None:
+        self.path = path
+        if not resume and path.exists():
+            path.unlink()
+        self.done: dict[str, dict] = {}
+        if path.exists():
+            for line in path.read_text().splitlines():
+                entry = json.loads(line)
+                self.done[entry["key"]] = entry["result"]
+
+    def add(self, key: str, result: dict) -> None:
+        if "error" in result:  # a failed run is run again on --resume
+            return
+        self.done[key] = result
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("a") as handle:
+            handle.write(json.dumps({"key": key, "result": result}, default=str) + "\n")
+
+
 def preset_job(preset: str, seed: int, overrides: list[str], uri: str, metric: str) -> Job:
     command = [
         sys.executable, "-m", "mbrl_cli", "run", preset, f"seed={seed}", *overrides,

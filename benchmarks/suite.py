@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sample_efficiency import (  # this folder, on sys.path when run as a script
+    State,
     _machine,
     _median_steps,
     preset_job,
@@ -74,27 +75,6 @@ TASKS = {
         Task("invpendulum-pixels", "InvertedPendulum-v5", 500, 20_000, 2_000, pixels=True),
     )
 }
-
-
-class State:
-    """Finished runs, one JSON line each, keyed by (kind, task, seed): what --resume reuses."""
-
-    def __init__(self, path: Path, resume: bool) -> None:
-        self.path = path
-        if not resume and path.exists():
-            path.unlink()
-        self.done: dict[str, dict] = {}
-        if path.exists():
-            for line in path.read_text().splitlines():
-                entry = json.loads(line)
-                self.done[entry["key"]] = entry["result"]
-
-    def add(self, key: str, result: dict) -> None:
-        if "error" in result:  # a failed run is run again on --resume
-            return
-        self.done[key] = result
-        with self.path.open("a") as handle:
-            handle.write(json.dumps({"key": key, "result": result}, default=str) + "\n")
 
 
 def _key(kind: str, task: Task, seed: int) -> str:
