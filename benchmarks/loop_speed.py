@@ -12,7 +12,10 @@ median wall times, their ratio (revision / current: above 1 means the current tr
 faster) and the median steps to target of each tree, and where the current tree's time
 went (its time/ metrics). Every finished run is appended to a state file
 (benchmarks/measurements/loop-speed-REV.jsonl) as it ends, so a killed comparison goes on
-with `--resume`, running only what is missing. Never run it beside another timed job.
+with `--resume`, running only what is missing; the current tree's runs are kept under its
+commit (with `+changes` when its code or presets differ from that commit), so a resume after
+a new commit runs them again and reuses only the revision's. Never run it beside another
+timed job.
 """
 
 from __future__ import annotations
@@ -69,9 +72,21 @@ def _records(tree: Path, env: dict[str, str], uri: str, run_id: str) -> tuple[li
     return history, metrics
 
 
+def _tree_version(tree: Path) -> str:
+    """The commit of `tree`, marked when its code or presets differ from it: the key under
+    which its runs are kept (another commit's runs measure other code)."""
+
+    def git(*words: str) -> str:
+        return subprocess.run(["git", "-C", str(tree), *words], capture_output=True,
+                              text=True, check=False).stdout.strip()  # fmt: skip
+
+    changed = git("status", "--porcelain", "--untracked-files=no", "--", "mbrl_cli", "presets")
+    return git("rev-parse", "--short", "HEAD") + ("+changes" if changed else "")
+
+
 def _target(tree: Path, preset: str, overrides: list[str]) -> float | None:
-    script = ("import sys; from mbrl_cli.config import resolve_config; "
-              "print(resolve_config(sys.argv[1], sys.argv[2:]).target_return)")  # fmt: skip
+    script = ("import sys; from mbrl_cli.envs.derive import resolve_task_config; "
+              "print(resolve_task_config(sys.argv[1], sys.argv[2:])[0].target_return)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", script, preset, *overrides], cwd=tree,
                          env=dict(os.environ, PYTHONPATH=str(tree)), capture_output=True,
                          text=True, check=True).stdout.strip()  # fmt: skip
@@ -98,6 +113,7 @@ def main() -> None:
                         str(other), args.against], check=True)  # fmt: skip
         try:
             trees = {"current": ROOT, "against": other}
+            keys = {"current": f"current@{_tree_version(ROOT)}", "against": "against"}
             results = []
             for preset in args.presets.split(","):
                 target = _target(ROOT, preset, args.override)
@@ -105,7 +121,7 @@ def main() -> None:
                 for seed in seeds:
                     order = ("current", "against") if seed % 2 == 0 else ("against", "current")
                     for name in order:
-                        key = f"{name}/{preset}/{seed}"
+                        key = f"{keys[name]}/{preset}/{seed}"
                         result = state.done.get(key)
                         if result is None:
                             store = Path(scratch) / f"{name}-{preset}-{seed}.db"
@@ -130,7 +146,8 @@ def main() -> None:
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
                             str(other)], check=False)  # fmt: skip
-    text = json.dumps({"against": args.against, "threads": args.threads, "seeds": seeds,
+    text = json.dumps({"against": args.against, "current": keys["current"].split("@")[1],
+                       "threads": args.threads, "seeds": seeds,
                        "overrides": args.override, "results": results,
                        "machine": _machine()}, indent=2)  # fmt: skip
     if args.out is not None:

@@ -16,7 +16,8 @@ from mbrl_cli.errors import UserError
 
 
 def test_quickstart_resolves_with_overrides() -> None:
-    config = resolve_config("quickstart", ["collect.steps=300", "env.id=Reacher-v5", "seed=3"])
+    overrides = ["collect.steps=300", "env.id=Reacher-v5", "seed=3"]
+    config = resolve_task_config("quickstart", overrides)[0]
     assert config.collect.steps == 300
     assert config.env.id == "Reacher-v5"
     assert config.seed == 3
@@ -43,16 +44,16 @@ def test_override_values_are_yaml() -> None:
 )
 def test_bad_overrides_name_the_key(override: str, named: str) -> None:
     with pytest.raises(UserError, match=named.replace(".", r"\.")):
-        resolve_config("quickstart", [override])
+        resolve_task_config("quickstart", [override])
 
 
 def test_stop_at_target_without_a_target_is_a_user_error() -> None:
     with pytest.raises(UserError, match=r"loop\.stop_at_target needs target_return"):
-        resolve_config("quickstart", ["target_return=null", "loop.stop_at_target=true"])
+        resolve_task_config("quickstart", ["target_return=null", "loop.stop_at_target=true"])
 
 
 def test_configs_are_frozen() -> None:
-    config = resolve_config("quickstart")
+    config = resolve_task_config("quickstart")[0]
     with pytest.raises(ValidationError):
         config.collect.steps = 5  # type: ignore[misc]
 
@@ -60,7 +61,7 @@ def test_configs_are_frozen() -> None:
 def test_preset_file_with_extends(tmp_path) -> None:
     path = tmp_path / "mine.yaml"
     path.write_text(yaml.safe_dump({"extends": "quickstart", "collect": {"steps": 123}}))
-    config = resolve_config(str(path))
+    config = resolve_task_config(str(path))[0]
     assert config.collect.steps == 123
     assert config.env.id == "Pendulum-v1"  # inherited
 
@@ -118,7 +119,7 @@ def test_every_config_field_and_section_says_what_it_means() -> None:
         (["plan.elites=300", "plan.samples=200"], "plan.elites (300) must not exceed plan.samples"),
         (["plan.min_std=3", "plan.max_std=2"], "plan.min_std (3.0) must not exceed plan.max_std"),
         (["model.latent_dim=60"], "model.latent_dim (60) must be a multiple of model.tdmpc"),
-        (["plan.discount=0.9"], "plan.discount (0.9) must equal model.discount (0.98)"),
+        (["plan.discount=0.9"], "plan.discount (0.9) must equal model.discount (0.975)"),
     ],
 )
 def test_rules_between_config_values_are_refused_at_resolution(
@@ -126,4 +127,4 @@ def test_rules_between_config_values_are_refused_at_resolution(
 ) -> None:
     """`mbrl config show` refuses what a run would refuse, before anything is built."""
     with pytest.raises(UserError, match=re.escape(named)):
-        resolve_config("pendulum-tdmpc", overrides)
+        resolve_task_config("pendulum-tdmpc", overrides)

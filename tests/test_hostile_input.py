@@ -132,11 +132,11 @@ def test_a_dataset_of_another_task_is_refused_naming_both(cli, tmp_path) -> None
 
 @pytest.fixture(scope="module")
 def reacher_model_file(tmp_path_factory) -> Path:
-    from mbrl_cli.config import resolve_config
     from mbrl_cli.envs import describe_env
+    from mbrl_cli.envs.derive import resolve_task_config
     from mbrl_cli.models.checkpoint import ModelCheckpoint
 
-    cfg = resolve_config("quickstart", ["env.id=Reacher-v5", "model.hidden=16"])
+    cfg = resolve_task_config("quickstart", ["env.id=Reacher-v5", "model.hidden=16"])[0]
     checkpoint = ModelCheckpoint.fresh(cfg.model, describe_env(cfg.env), "cpu")
     return checkpoint.save(tmp_path_factory.mktemp("reacher") / "model")
 

@@ -78,11 +78,12 @@ def test_a_non_editable_install_finds_presets_and_pipelines(tmp_path: Path) -> N
     )  # fmt: skip
     assert installed.returncode == 0, installed.stderr[-2000:]
     probe = (
-        "import mbrl_cli, sys; from mbrl_cli.config import list_presets, resolve_config;"
+        "import mbrl_cli, sys; from mbrl_cli.config import list_presets;"
+        "from mbrl_cli.envs.derive import resolve_task_config;"
         "from mbrl_cli.pipeline.spec import load_pipeline;"
         "assert mbrl_cli.__file__.startswith(sys.argv[1]), mbrl_cli.__file__;"
         "names = [p.name for p in list_presets()]; assert 'quickstart' in names, names;"
-        "load_pipeline(resolve_config('quickstart').pipeline); print(len(names))"
+        "load_pipeline(resolve_task_config('quickstart')[0].pipeline); print(len(names))"
     )
     env = dict(os.environ, PYTHONPATH=str(site))
     done = subprocess.run([sys.executable, "-c", probe, str(site)], cwd=tmp_path, env=env,

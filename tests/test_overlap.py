@@ -18,8 +18,8 @@ from tests.conftest import TINY
 from tests.test_faults import _finish, _mbrl
 
 # four passes of a TD-MPC loop, an evaluation after each fit, a checkpoint after each pass
-TDMPC = [*TINY, "loop.env_steps=400", "collect.steps=100", "model.updates=10",
-         "model.hidden=64", "checkpoint.every=100"]  # fmt: skip
+TDMPC = [*TINY, "loop.env_steps=400", "collect.steps=100", "evaluate.every=100",
+         "model.updates=10", "model.hidden=64", "checkpoint.every=100"]  # fmt: skip
 
 
 def test_background_work_hands_results_back_in_order_and_keeps_what_it_is_told() -> None:
