@@ -1,5 +1,5 @@
 description: Pendulum-v1 offline - TD-MPC model and value fitted once on random data, then planned with; sweep plan.horizon x plan.use_value over it.
-extends: pendulum-tdmpc
+extends: pendulum-tdmpc   # its model and planner: the tdmpc method preset's
 pipeline: offline
 target_return: null
 collect:

@@ -18,7 +18,8 @@ model:
   latent_dim: 64
   lr: 0.0003
   batch_size: 256
-  updates: 400             # per loop pass: two updates per real step
+  updates: 200             # per loop pass: one update per real step (TD-MPC2's); on Pendulum two
+                           # per step reached -200 no sooner (benchmarks/measurements/)
   discount: auto           # TD-MPC2's rule from the episode length
   goal_relabel: auto       # goal tasks: HER's future goals
   tdmpc:
