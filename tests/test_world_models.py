@@ -140,6 +140,24 @@ def test_tdmpc_td_targets_stay_within_what_the_rewards_allow() -> None:
     assert parts["value_loss"] <= float(np.log1p(-lowest)) ** 2
 
 
+def test_lambda_returns_span_one_step_targets_to_the_windows_real_rewards() -> None:
+    """lam = 0: r + d V'; lam = 1: the window's discounted rewards, then V of its last next
+    state once; an episode that ends in the window's last step bootstraps nothing."""
+    from mbrl_cli.models.tdmpc import lambda_returns
+
+    rewards = torch.tensor([[1.0, 2.0, 3.0], [1.0, 1.0, 1.0]])
+    values = torch.tensor([[10.0, 20.0, 30.0], [5.0, 5.0, 5.0]])
+    discounts = torch.tensor([[0.5, 0.5, 0.5], [0.5, 0.5, 0.0]])  # row 1 ends at its last step
+    one_step = lambda_returns(rewards, values, discounts, 0.0)
+    assert torch.equal(one_step, rewards + discounts * values)
+    full = lambda_returns(rewards, values, discounts, 1.0)
+    assert full[0].tolist() == [1 + 0.5 * (2 + 0.5 * (3 + 0.5 * 30)), 2 + 0.5 * (3 + 0.5 * 30),
+                                3 + 0.5 * 30]  # fmt: skip
+    assert full[1].tolist() == [1.75, 1.5, 1.0]
+    half = lambda_returns(rewards, values, discounts, 0.5)[0, 1]
+    assert half == pytest.approx(2 + 0.5 * (0.5 * 20 + 0.5 * (3 + 0.5 * 30)))
+
+
 def _rescaled(episodes, scale: np.ndarray):
     """The same system seen through features on very different scales."""
     for episode in episodes:

@@ -120,6 +120,14 @@ class TDMPCModelConfig(Section):
         "off: plain hidden layers.",
     )
     tau: float = Field(0.01, gt=0.0, le=1.0, description="Target Q update rate.")
+    td_lambda: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="TD targets as lambda-returns over the training window's real rewards: "
+        "0 = one-step targets (TD-MPC2's); towards 1 each target sums more real rewards "
+        "before it bootstraps, so a value learns what lies many steps ahead in fewer updates.",
+    )
     normalize_obs: bool = Field(
         False,
         description="State observations: standardize each feature by the mean and std of the "

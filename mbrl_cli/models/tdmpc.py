@@ -5,7 +5,8 @@ reward R(z, a); an ensemble of Q(z, a) with slow targets (two sampled for the mi
 as TD-MPC2's, a LayerNorm after each hidden layer (`q_norm`: without it the prior saturates);
 a tanh-Gaussian policy prior pi(z). Losses over H steps, weighted rho^t: latent
 consistency with the encoder of the real next observation, reward regression, TD
-targets for Q, and a policy that maximizes Q with an entropy bonus. Reward and Q heads
+targets for Q (one-step, or lambda-returns over the window's real rewards with
+`td_lambda`), and a policy that maximizes Q with an entropy bonus. Reward and Q heads
 regress in symlog space (as TD-MPC2's two-hot heads do, without the bins), so returns of
 hundreds are learned as fast as rewards of one. TD targets are clamped to the range of
 discounted returns that the rewards seen so far allow, so a fast target Q (large `tau`)
@@ -40,6 +41,20 @@ from mbrl_cli.models.layers import (
 )
 
 TERMINATION_COEF = 1.0  # TD-MPC2's weight of the termination loss
+
+
+def lambda_returns(rewards: Tensor, next_values: Tensor, discounts: Tensor, lam: float) -> Tensor:
+    """G_t = r_t + d_t ((1 - lam) V_{t+1} + lam G_{t+1}) over a window [B, H], G past its
+    end being V of its last next state: lam = 0 gives one-step TD targets, lam = 1 the
+    window's real rewards then one bootstrap. (A window lies inside one episode: only its
+    last step can end it, where d_t is 0.)"""
+    if lam == 0.0:
+        return rewards + discounts * next_values
+    returns, ahead = [], next_values[:, -1]
+    for t in reversed(range(rewards.shape[1])):
+        ahead = rewards[:, t] + discounts[:, t] * ((1 - lam) * next_values[:, t] + lam * ahead)
+        returns.append(ahead)
+    return torch.stack(returns[::-1], 1)
 
 
 class TDMPCModel(WorldModel):
@@ -164,7 +179,9 @@ class TDMPCModel(WorldModel):
             q_next = self._q_all(targets_z.flatten(0, 1), next_a, self.q_target)
             pick = torch.randperm(tc.num_q, device=q_next.device)[:2]
             v_next = q_next[pick].min(0).values.unflatten(0, (obs.shape[0], horizon))
-            td_target = self._bounded(rewards + gamma * not_done * v_next, rewards)
+            td_target = self._bounded(
+                lambda_returns(rewards, v_next, gamma * not_done, tc.td_lambda), rewards
+            )
         z = self.initial_latent(obs[:, 0])
         zs, consistency, reward_loss, value_loss, end_loss = [z], 0.0, 0.0, 0.0, 0.0
         for t in range(horizon):
