@@ -43,7 +43,8 @@ def _minutes(seconds: float) -> str:
 
 
 def _machine_line(machine: dict, threads: str) -> str:
-    return (f"{machine.get('cores', '?')} cores ({machine.get('cpu', '?')}), {threads}; "
+    cores = machine.get("cores", "?")
+    return (f"{cores} core{'' if cores == 1 else 's'} ({machine.get('cpu', '?')}), {threads}; "
             f"{machine.get('commit', '?')}, {machine.get('date', '?')}")  # fmt: skip
 
 
