@@ -107,13 +107,14 @@ def main() -> None:
     seeds = [int(s) for s in args.seeds.split(",")]
     measurements = ROOT / "benchmarks" / "measurements"
     state = State(args.state or measurements / f"loop-speed-{args.against}.jsonl", args.resume)
+    current = _tree_version(ROOT)
+    keys = {"current": f"current@{current}", "against": "against"}
     with tempfile.TemporaryDirectory(prefix="loop-speed-") as scratch:
         other = Path(scratch) / "against"
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q",
                         str(other), args.against], check=True)  # fmt: skip
         try:
             trees = {"current": ROOT, "against": other}
-            keys = {"current": f"current@{_tree_version(ROOT)}", "against": "against"}
             results = []
             for preset in args.presets.split(","):
                 target = _target(ROOT, preset, args.override)
@@ -146,7 +147,7 @@ def main() -> None:
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
                             str(other)], check=False)  # fmt: skip
-    text = json.dumps({"against": args.against, "current": keys["current"].split("@")[1],
+    text = json.dumps({"against": args.against, "current": current,
                        "threads": args.threads, "seeds": seeds,
                        "overrides": args.override, "results": results,
                        "machine": _machine()}, indent=2)  # fmt: skip
