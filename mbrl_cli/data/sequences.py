@@ -101,6 +101,15 @@ class SequenceSampler:
         return self.batch(index, rng)
 
 
+def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """The mean over a padded window's real entries (`mask` broadcast over x; all of them
+    without a mask)."""
+    if mask is None:
+        return x.mean()
+    mask = mask.expand_as(x)
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)
+
+
 def observation_mask(mask: torch.Tensor) -> torch.Tensor:
     """A padded window's transition mask [B, L] -> its observations that happened [B, L+1]
     (the first always did)."""

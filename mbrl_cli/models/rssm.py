@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from mbrl_cli.config.schema import ModelConfig
-from mbrl_cli.data.sequences import observation_mask
+from mbrl_cli.data.sequences import masked_mean, observation_mask
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.layers import ConvDecoder, ConvEncoder, frames_to_unit, mlp, symexp, symlog
@@ -125,18 +125,18 @@ class RSSM(WorldModel):
             recon_err = ((recon - frames_to_unit(obs)) ** 2).sum((-3, -2, -1))
         else:
             recon_err = ((recon - symlog(obs.float())) ** 2).sum(-1)
-        recon_loss = _mean(recon_err, seen)
+        recon_loss = masked_mean(recon_err, seen)
         reward_err = (self.reward_head(feats[:, 1:])[..., 0] - symlog(batch["rewards"])) ** 2
-        reward_loss = _mean(reward_err, steps)
+        reward_loss = masked_mean(reward_err, steps)
         continues = 1.0 - batch["terminated"].float()
         continue_err = F.binary_cross_entropy_with_logits(
             self.continue_head(feats[:, 1:])[..., 0], continues, reduction="none"
         )
-        continue_loss = _mean(continue_err, steps)
+        continue_loss = masked_mean(continue_err, steps)
         dyn = torch.stack(kl_dyn, 1)
         rep = torch.stack(kl_rep, 1)
-        dyn_loss = _mean(dyn.clamp_min(rc.free_nats), steps)
-        rep_loss = _mean(rep.clamp_min(rc.free_nats), steps)
+        dyn_loss = masked_mean(dyn.clamp_min(rc.free_nats), steps)
+        rep_loss = masked_mean(rep.clamp_min(rc.free_nats), steps)
         total = (
             recon_loss
             + reward_loss
@@ -148,15 +148,8 @@ class RSSM(WorldModel):
             "reconstruction_loss": recon_loss.item(),
             "reward_loss": reward_loss.item(),
             "continue_loss": continue_loss.item(),
-            "kl": _mean(dyn, steps).item(),
+            "kl": masked_mean(dyn, steps).item(),
         }
-
-
-def _mean(x: Tensor, mask: Tensor | None) -> Tensor:
-    """The mean over the real entries (all of them without a mask)."""
-    if mask is None:
-        return x.mean()
-    return (x * mask).sum() / mask.sum().clamp_min(1.0)
 
 
 def _categorical_kl(p: Tensor, q: Tensor) -> Tensor:

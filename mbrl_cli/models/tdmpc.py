@@ -27,6 +27,7 @@ from torch import Tensor, nn
 
 from mbrl_cli.config.schema import ModelConfig
 from mbrl_cli.data import Episodes
+from mbrl_cli.data.sequences import masked_mean
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.layers import (
@@ -61,6 +62,11 @@ class TDMPCModel(WorldModel):
     kind = "tdmpc"
     has_value = True
     has_policy_prior = True
+    # A window must lie inside its episode, so without padding a termination is only ever
+    # at a window's last step: Q of the encoded state before a fall never sees its target,
+    # and the termination head learns "ends come at rollout step H" (measured on
+    # InvertedPendulum: 0.97 there, 0.001 one step after the real encoded state).
+    pads_episode_ends = True
 
     def __init__(self, cfg: ModelConfig, spec: EnvSpec) -> None:
         super().__init__()
@@ -171,6 +177,10 @@ class TDMPCModel(WorldModel):
         obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
         not_done = 1.0 - batch["terminated"].float()
         horizon = actions.shape[1]
+        # Windows that run past an episode's end (padded): the steps after it count for
+        # nothing. A batch without one takes the plain means (the same numbers as before).
+        mask = batch.get("mask")
+        steps = None if mask is None or bool(mask.all()) else mask.float()  # [B, H]
         with torch.no_grad():
             targets_z = self._encode(obs[:, 1:].flatten(0, 1)).unflatten(
                 0, obs.shape[:1] + (horizon,)
@@ -185,28 +195,34 @@ class TDMPCModel(WorldModel):
         z = self.initial_latent(obs[:, 0])
         zs, consistency, reward_loss, value_loss, end_loss = [z], 0.0, 0.0, 0.0, 0.0
         for t in range(horizon):
-            weight = tc.rho**t
+            weight, real = tc.rho**t, None if steps is None else steps[:, t]
             q_t = self._q_raw(z, actions[:, t])
-            value_loss = value_loss + weight * ((q_t - symlog(td_target[:, t])) ** 2).mean()
+            q_err = (q_t - symlog(td_target[:, t])) ** 2  # [num_q, B]
+            value_loss = value_loss + weight * masked_mean(q_err, real)
             x = torch.cat([z, actions[:, t]], dim=-1)
             r_raw = self.reward_head(x)[:, 0]
             z = self.dynamics(x)
-            consistency = consistency + weight * ((z - targets_z[:, t]) ** 2).mean()
-            reward_loss = reward_loss + weight * ((r_raw - symlog(rewards[:, t])) ** 2).mean()
+            z_err, z_real = (z - targets_z[:, t]) ** 2, None if real is None else real[:, None]
+            consistency = consistency + weight * masked_mean(z_err, z_real)
+            reward_err = (r_raw - symlog(rewards[:, t])) ** 2
+            reward_loss = reward_loss + weight * masked_mean(reward_err, real)
             if self.termination_head is not None:
                 end_logit = self.termination_head(z)[:, 0]
                 ended = batch["terminated"][:, t].float()
-                end_loss = end_loss + F.binary_cross_entropy_with_logits(end_logit, ended)
+                end_err = F.binary_cross_entropy_with_logits(end_logit, ended, reduction="none")
+                end_loss = end_loss + masked_mean(end_err, real)
             zs.append(z)
         # Policy prior: maximize Q (scaled by its running range) plus entropy, on detached
         # latents, through detached Q weights so only pi learns from this term.
         pz = torch.stack(zs[:-1], 1).detach().flatten(0, 1)
         pi_a, log_prob = self._pi(pz, sample=True)
         q_pi = self._q_all(pz, pi_a, frozen=True).mean(0)
+        real_pz = None if steps is None else steps.flatten()
         if self.training:
-            q_range = torch.quantile(q_pi, 0.95) - torch.quantile(q_pi, 0.05)
+            seen_q = q_pi if real_pz is None else q_pi[real_pz > 0]
+            q_range = torch.quantile(seen_q, 0.95) - torch.quantile(seen_q, 0.05)
             self.q_scale.lerp_(q_range.detach().clamp_min(1.0), 0.01)
-        pi_loss = (-(q_pi / self.q_scale) + tc.entropy_coef * log_prob).mean()
+        pi_loss = masked_mean(-(q_pi / self.q_scale) + tc.entropy_coef * log_prob, real_pz)
         total = (
             tc.consistency_coef * consistency
             + tc.reward_coef * reward_loss
