@@ -249,10 +249,60 @@ def test_episodic_tdmpc_learns_where_a_known_system_ends() -> None:
     ).model.has_continue
 
 
-def test_tdmpc_prior_pushes_away_from_the_walls_of_a_known_system() -> None:
-    """Alive reward 1 until |x| > 1: the prior learned from Q must push inward on either
-    side. (Without the LayerNorm in Q, this fit's prior sits at +1 for every x, Q's action
-    gap 5-10x smaller: the tanh saturates and the prior never turns.)"""
+def test_tdmpc_q_learns_the_step_that_ends_an_episode() -> None:
+    """A push through the wall ends the episode with reward 0, so its Q is 0; inside, Q
+    is the discounted sum of 1s. Windows must lie inside episodes, so without padding a
+    termination is only at a window's last step and Q of an encoded state never sees one
+    (this fit read Q 1.4-2.2 at the wall and a continue probability of 0.68 on seed 1)."""
+    for seed in (0, 1):
+        cfg = ModelConfig(kind="tdmpc", hidden=64, latent_dim=16, updates=400, discount=0.9,
+                          tdmpc={"episodic": True})  # fmt: skip
+        model = _fit(cfg, walled_spec(), walled_episodes(200, seed=seed), seed=seed).model.eval()
+        xs = torch.tensor([[0.9], [-0.9], [0.0], [0.3]])
+        push = torch.tensor([[1.0], [-1.0], [0.0], [0.0]])  # out, out, stay, stay
+        with torch.no_grad():
+            z = model.initial_latent(xs)
+            q = model._q_all(z, push).mean(0).numpy()
+            alive = model.continue_prob(model.imagine_step(z, push)[0]).numpy()
+        assert (np.abs(q[:2]) < 0.6).all() and (q[2:] > 2.5).all(), (seed, q)
+        assert (alive[:2] < 0.1).all() and (alive[2:] > 0.95).all(), (seed, alive)
+
+
+def test_tdmpc_loss_ignores_what_follows_an_episodes_end() -> None:
+    """Padded windows: whatever lies past the end (the last observation repeated) counts
+    for nothing, and a batch with nothing padded gives the unpadded loss."""
+    cfg = ModelConfig(kind="tdmpc", hidden=32, latent_dim=16, tdmpc={"episodic": True})
+    torch.manual_seed(0)
+    model = ModelCheckpoint.fresh(cfg, walled_spec(), CPU).model
+    assert model.pads_episode_ends
+    episodes = walled_episodes(40)
+    sampler = SequenceSampler(episodes, 3, CPU, pad_ends=True)
+    ends = sampler.batch(sampler.end_windows)
+    assert (~ends["mask"]).any() and ends["mask"][:, 0].all()
+    changed = {k: v.clone() for k, v in ends.items()}
+    past = ~changed["mask"]
+    changed["actions"][past] = 0.7
+    changed["rewards"][past] = 5.0
+    changed["obs"][:, 1:][past] = 3.0
+    inside = sampler.batch(np.flatnonzero(sampler.real_steps == 3)[:64])
+    assert inside["mask"].all()
+    plain = {k: v for k, v in inside.items() if k != "mask"}
+    model.eval()  # no running statistics move between the calls
+
+    def loss(batch) -> float:
+        torch.manual_seed(1)  # the same draws (next actions, the pair of Q heads) each time
+        with torch.no_grad():
+            return model.loss(batch)[0].item()
+
+    assert loss(ends) == pytest.approx(loss(changed), rel=1e-6)
+    assert loss(inside) == loss(plain)
+
+
+def test_tdmpc_prior_keeps_a_known_system_inside_its_walls() -> None:
+    """Alive reward 1 until |x| > 1: Q must prefer the inward push on either side, and the
+    prior learned from it must not step through a wall (any step that stays inside is
+    worth as much: with the episode ends in its windows, this fit's prior at x = 0.8 is
+    -0.13, short of "inward" but inside: Q is flat over the steps that stay in)."""
     cfg = ModelConfig(kind="tdmpc", hidden=64, latent_dim=16, updates=400, discount=0.95)
     model = _fit(cfg, walled_spec(), walled_episodes(200)).model.eval()
     xs = torch.tensor([[-0.8], [0.8]])
@@ -260,7 +310,9 @@ def test_tdmpc_prior_pushes_away_from_the_walls_of_a_known_system() -> None:
         z = model.initial_latent(xs)
         prior = model.policy_prior(z, sample=False)[:, 0]
         gap = (model._q_all(z, -torch.ones(2, 1)) - model._q_all(z, torch.ones(2, 1))).mean(0)
-    assert prior[0] > 0.2 and prior[1] < -0.2, prior
+    # The prior's step keeps x inside on either side, however it got there; a saturated
+    # prior (+1 everywhere) steps to 1.1, through the wall.
+    assert (torch.tensor([-0.8, 0.8]) + 0.3 * prior).abs().max() < 0.97, prior
     assert gap[0] < -0.2 and gap[1] > 0.2, gap  # Q itself prefers the inward push
 
 

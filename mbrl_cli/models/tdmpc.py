@@ -2,7 +2,7 @@
 
 encoder (MLP for state, CNN for pixels) -> SimNorm latent z; dynamics d(z, a) -> z';
 reward R(z, a); an ensemble of Q(z, a) with slow targets (two sampled for the min) and,
-as TD-MPC2's, a LayerNorm after each hidden layer (`q_norm`: without it the prior saturates);
+as TD-MPC2's, a LayerNorm after each hidden layer (`q_norm`);
 a tanh-Gaussian policy prior pi(z). Losses over H steps, weighted rho^t: latent
 consistency with the encoder of the real next observation, reward regression, TD
 targets for Q (one-step, or lambda-returns over the window's real rewards with
@@ -12,7 +12,9 @@ hundreds are learned as fast as rewards of one. TD targets are clamped to the ra
 discounted returns that the rewards seen so far allow, so a fast target Q (large `tau`)
 cannot run away on its own extrapolation. With `episodic`, a termination head
 T(z') learns where episodes end (binary cross-entropy, end windows oversampled): plans
-count rewards and the end value only while the episode is predicted to go on. (SiLU
+count rewards and the end value only while the episode is predicted to go on. Windows
+run past an episode's end, padded and masked, so a termination sits at every window step
+and Q of an encoded state learns the target of the step that ends its episode. (SiLU
 stands in for TD-MPC2's Mish: the same shape at a sixth of the CPU cost, which planning
 pays often.)
 """
@@ -189,8 +191,9 @@ class TDMPCModel(WorldModel):
             q_next = self._q_all(targets_z.flatten(0, 1), next_a, self.q_target)
             pick = torch.randperm(tc.num_q, device=q_next.device)[:2]
             v_next = q_next[pick].min(0).values.unflatten(0, (obs.shape[0], horizon))
+            seen = rewards if steps is None else rewards[steps > 0]
             td_target = self._bounded(
-                lambda_returns(rewards, v_next, gamma * not_done, tc.td_lambda), rewards
+                lambda_returns(rewards, v_next, gamma * not_done, tc.td_lambda), seen
             )
         z = self.initial_latent(obs[:, 0])
         zs, consistency, reward_loss, value_loss, end_loss = [z], 0.0, 0.0, 0.0, 0.0
