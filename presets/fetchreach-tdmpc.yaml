@@ -15,6 +15,7 @@ model:
   tdmpc:
     reward_coef: 1.0       # the plan lives on the reward head: at 0.1 it stayed blurry (success 0.0)
     tau: 0.005             # the rate this preset was measured with
+    normalize_obs: false   # as measured (not re-run with standardized observations)
 plan:
   samples: 128             # the plan this preset was measured with
   elites: 16

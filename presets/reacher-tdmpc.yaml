@@ -11,7 +11,5 @@ loop:
   env_steps: 4000
 model:
   updates: 500
-  tdmpc:
-    normalize_obs: true    # joint speeds (~10) beside fingertip offsets (~0.1)
 evaluate:
   every: 500
