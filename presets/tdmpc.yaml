@@ -27,9 +27,8 @@ model:
     num_q: 5
     tau: 0.01              # TD-MPC2's
     episodic: auto         # a termination head when random episodes end early
-    normalize_obs: true    # state features standardized by the first fit's data: a pole
-                           # angle of +-0.2 rad weighs as much as speeds of +-5 (Reacher,
-                           # InvertedPendulum: docs/history.md)
+    normalize_obs: auto    # state features standardized by the first fit's data where
+                           # their spreads differ over 10x (a pole angle beside speeds)
 plan:
   method: mppi
   horizon: 5

@@ -22,8 +22,11 @@ def test_td_mpc2_discount_rule() -> None:
     ("env_id", "expected"),
     [
         ("Pendulum-v1", {"model.discount": 0.975, "model.tdmpc.episodic": False,
-                         "model.goal_relabel": 0.0}),
-        ("InvertedPendulum-v5", {"model.discount": 0.995, "model.tdmpc.episodic": True}),
+                         "model.goal_relabel": 0.0, "model.tdmpc.normalize_obs": False}),
+        ("InvertedPendulum-v5", {"model.discount": 0.995, "model.tdmpc.episodic": True,
+                                 "model.tdmpc.normalize_obs": True}),
+        ("Reacher-v5", {"model.discount": 0.95, "model.tdmpc.episodic": False,
+                        "model.tdmpc.normalize_obs": True}),  # joint speeds beside offsets
         ("FetchReach-v4", {"model.discount": 0.95, "model.goal_relabel": 0.8,
                            "model.tdmpc.episodic": False}),
     ],

@@ -25,6 +25,11 @@ AUTO = "auto"
 # Keys whose `auto` is decided when the run starts, from the machine, not from the task.
 DECIDED_AT_LAUNCH = ("device", "evaluate.overlap")
 PROBE_EPISODES = 3  # random episodes that look for a termination
+PROBE_STEPS = 1000  # random steps whose observations show each feature's spread
+# Standardize state features when their spreads under random actions differ by more than
+# this: Reacher (128x), InvertedPendulum (28x) learned only with it; Pendulum (7x) reached
+# -200 one evaluation later with it on each of 3 seeds (docs/history.md).
+SPREAD_RATIO = 10.0
 
 
 @dataclass(frozen=True)
@@ -32,6 +37,7 @@ class TaskFacts:
     env_id: str
     episode_steps: int  # agent steps of a full episode (action repeat applied)
     terminates: bool  # a random episode ended by termination, not by the time limit
+    spread_ratio: float  # largest over smallest std of a state feature under random actions
     goal_task: bool
     pixels: bool
 
@@ -67,6 +73,13 @@ def _episodic(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
     return facts.terminates, f"random episodes {seen} before the time limit"
 
 
+def _normalize_obs(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
+    wide = facts.spread_ratio > SPREAD_RATIO
+    verdict = "over" if wide else "within"
+    return wide, (f"state features' spreads differ {facts.spread_ratio:.0f}x under random "
+                  f"actions, {verdict} {SPREAD_RATIO:.0f}x")  # fmt: skip
+
+
 def _goal_relabel(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
     if facts.goal_task and not facts.pixels:
         return 0.8, "a goal task: HER's future goals on 80% of windows"
@@ -94,6 +107,7 @@ RULES: dict[str, Callable[[TaskFacts, dict[str, Any]], tuple[Any, str]]] = {
     "plan.discount": _plan_discount,
     "actor.discount": _discount,
     "model.tdmpc.episodic": _episodic,
+    "model.tdmpc.normalize_obs": _normalize_obs,
     "model.goal_relabel": _goal_relabel,
 }
 
@@ -120,8 +134,17 @@ def _facts_of(env_json: str) -> TaskFacts:
                     break
             if terminates:
                 break
-    return TaskFacts(spec.env_id, spec.max_episode_steps, terminates, spec.is_goal_task,
-                     spec.is_pixels)  # fmt: skip
+        seen = [env.reset(seed=PROBE_EPISODES)[0]]
+        while len(seen) < PROBE_STEPS:
+            obs, _, terminated, truncated, _ = env.step(rng.uniform(-1.0, 1.0, spec.action_dim))
+            seen.append(obs)
+            if terminated or truncated:
+                seen.append(env.reset(seed=PROBE_EPISODES + len(seen))[0])
+    spreads = np.asarray(seen, dtype=np.float64).reshape(len(seen), -1).std(0)
+    spreads = spreads[spreads > 1e-6]  # constant features carry nothing to weigh
+    ratio = float(spreads.max() / spreads.min()) if len(spreads) else 1.0
+    return TaskFacts(spec.env_id, spec.max_episode_steps, terminates, ratio,
+                     spec.is_goal_task, spec.is_pixels)  # fmt: skip
 
 
 def task_facts(env: EnvConfig) -> TaskFacts:
