@@ -27,8 +27,8 @@ DECIDED_AT_LAUNCH = ("device", "evaluate.overlap")
 PROBE_EPISODES = 3  # random episodes that look for a termination
 PROBE_STEPS = 1000  # random steps whose observations show each feature's spread
 # Standardize state features when their spreads under random actions differ by more than
-# this: Reacher (128x), InvertedPendulum (28x) learned only with it; Pendulum (7x) reached
-# -200 one evaluation later with it on each of 3 seeds (docs/history.md).
+# this: Reacher (115x by this probe), InvertedPendulum (31x) learned only with it; Pendulum
+# (6x) reached -200 one evaluation later with it on each of 3 seeds (docs/history.md).
 SPREAD_RATIO = 10.0
 
 
