@@ -3,6 +3,7 @@ pipeline: dreamer
 seed: 0
 env:
   id: Pendulum-v1          # the task: env.id=... (a registered id, dm_control/..., or module:Env)
+  action_repeat: auto      # one action per ~0.04 s of the task (Reacher, dm_control: 2-4)
 collect:
   seed_steps: 400
   steps: 200

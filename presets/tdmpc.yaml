@@ -3,6 +3,7 @@ pipeline: tdmpc
 seed: 0
 env:
   id: Pendulum-v1          # the task: env.id=... (a registered id, dm_control/..., or module:Env)
+  action_repeat: auto      # one action per ~0.04 s of the task (Reacher, dm_control: 2-4)
   frame_stack: auto        # pixels: 3 frames, so the memoryless encoder sees velocity
 collect:
   seed_steps: 200

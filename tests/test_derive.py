@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from mbrl_cli.envs.derive import resolve_task_config, td_mpc2_discount
+from mbrl_cli.envs.derive import RULES, TaskFacts, resolve_task_config, td_mpc2_discount
 from tests.conftest import TINY
 
 
@@ -19,16 +19,29 @@ def test_td_mpc2_discount_rule() -> None:
 
 
 @pytest.mark.parametrize(
+    ("raw_dt", "repeat"), [(0.05, 1), (0.04, 1), (0.02, 2), (0.01, 4), (0.0025, 16), (None, 1)]
+)
+def test_the_action_repeat_rule_controls_at_about_25_hz(raw_dt, repeat) -> None:
+    facts = TaskFacts("task", 1000, False, 1.0, raw_dt, goal_task=False, pixels=False)
+    assert RULES["env.action_repeat"](facts, {})[0] == repeat
+
+
+@pytest.mark.parametrize(
     ("env_id", "expected"),
     [
-        ("Pendulum-v1", {"model.discount": 0.975, "model.tdmpc.episodic": False,
-                         "model.goal_relabel": 0.0, "model.tdmpc.normalize_obs": False}),
+        ("Pendulum-v1", {"env.action_repeat": 1, "model.discount": 0.975,
+                         "model.tdmpc.episodic": False, "model.goal_relabel": 0.0,
+                         "model.tdmpc.normalize_obs": False}),
         ("InvertedPendulum-v5", {"model.discount": 0.995, "model.tdmpc.episodic": True,
                                  "model.tdmpc.normalize_obs": True}),
-        ("Reacher-v5", {"model.discount": 0.95, "model.tdmpc.episodic": False,
+        ("Reacher-v5", {"env.action_repeat": 2, "model.discount": 0.95,
+                        "model.tdmpc.episodic": False,
                         "model.tdmpc.normalize_obs": True}),  # joint speeds beside offsets
         ("FetchReach-v4", {"model.discount": 0.95, "model.goal_relabel": 0.8,
                            "model.tdmpc.episodic": False}),
+        # 0.01 s physics steps: 4 per action, so 1,000 raw steps are 250 agent steps
+        ("dm_control/cartpole-swingup-v0", {"env.action_repeat": 4, "model.discount": 0.98,
+                                            "model.tdmpc.episodic": False}),
     ],
 )  # fmt: skip
 def test_the_tdmpc_preset_derives_its_task_settings(env_id, expected) -> None:

@@ -36,7 +36,9 @@ class EnvConfig(Section):
     frame_stack: int = Field(
         1, ge=1, le=8, description="Pixels: the last N frames stacked on the channel axis."
     )
-    action_repeat: int = Field(1, ge=1, le=32, description="Raw env steps per agent action.")
+    action_repeat: int = Field(
+        1, ge=1, le=32, description="Raw env steps per agent action (auto: one per ~0.04 s)."
+    )
     max_episode_steps: int | None = Field(
         None, ge=1, description="Episode length in raw env steps; null: the task's own limit."
     )

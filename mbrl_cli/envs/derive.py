@@ -27,9 +27,13 @@ DECIDED_AT_LAUNCH = ("device", "evaluate.overlap")
 PROBE_EPISODES = 3  # random episodes that look for a termination
 PROBE_STEPS = 1000  # random steps whose observations show each feature's spread
 # Standardize state features when their spreads under random actions differ by more than
-# this: Reacher (115x by this probe), InvertedPendulum (31x) learned only with it; Pendulum
+# this: Reacher (139x by this probe), InvertedPendulum (31x) learned only with it; Pendulum
 # (6x) reached -200 one evaluation later with it on each of 3 seeds (docs/history.md).
 SPREAD_RATIO = 10.0
+# One agent action per this many seconds of the task: Reacher (0.02 s raw steps) was
+# measured with an action repeat of 2 (8x fewer steps than SAC); InvertedPendulum (0.04 s)
+# fell at once with 2 (docs/history.md). dm_control's 0.01-0.02 s steps get 4 and 2.
+CONTROL_PERIOD = 0.04
 
 
 @dataclass(frozen=True)
@@ -38,6 +42,7 @@ class TaskFacts:
     episode_steps: int  # agent steps of a full episode (action repeat applied)
     terminates: bool  # a random episode ended by termination, not by the time limit
     spread_ratio: float  # largest over smallest std of a state feature under random actions
+    raw_dt: float | None  # seconds of one raw env step, where the task states it
     goal_task: bool
     pixels: bool
 
@@ -53,6 +58,14 @@ def td_mpc2_discount(episode_steps: int) -> float:
     """TD-MPC2's rule: longer episodes look further ahead; (T/5 - 1)/(T/5) in [0.95, 0.995]."""
     frac = episode_steps / 5
     return float(np.clip((frac - 1) / frac, 0.95, 0.995))
+
+
+def _action_repeat(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
+    if facts.raw_dt is None:
+        return 1, "the task states no step duration"
+    repeat = max(1, round(CONTROL_PERIOD / facts.raw_dt))
+    return repeat, (f"raw steps of {facts.raw_dt:g} s: {repeat} per action, the nearest to "
+                    f"one action per {CONTROL_PERIOD:g} s")  # fmt: skip
 
 
 def _discount(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
@@ -101,6 +114,7 @@ def _frame_stack(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
 
 # In this order: a rule may read a value an earlier one derived.
 RULES: dict[str, Callable[[TaskFacts, dict[str, Any]], tuple[Any, str]]] = {
+    "env.action_repeat": _action_repeat,  # first: the facts below are of agent steps
     "model.kind": _model_kind,
     "env.frame_stack": _frame_stack,
     "model.discount": _discount,
@@ -123,6 +137,7 @@ def _facts_of(env_json: str) -> TaskFacts:
     rng = np.random.default_rng(0)
     terminates = False
     with make_env(state_cfg) as env:
+        raw_dt = env.raw_dt
         for episode in range(PROBE_EPISODES):
             env.reset(seed=episode)
             while True:
@@ -143,7 +158,7 @@ def _facts_of(env_json: str) -> TaskFacts:
     spreads = np.asarray(seen, dtype=np.float64).reshape(len(seen), -1).std(0)
     spreads = spreads[spreads > 1e-6]  # constant features carry nothing to weigh
     ratio = float(spreads.max() / spreads.min()) if len(spreads) else 1.0
-    return TaskFacts(spec.env_id, spec.max_episode_steps, terminates, ratio,
+    return TaskFacts(spec.env_id, spec.max_episode_steps, terminates, ratio, raw_dt,
                      spec.is_goal_task, spec.is_pixels)  # fmt: skip
 
 
@@ -192,6 +207,9 @@ def derive_tree(tree: dict[str, Any]) -> tuple[dict[str, Any], list[Derived]]:
         value, reason = RULES[address](facts, tree)
         tree = _set(tree, address, value)
         derived.append(Derived(address, value, reason))
+        if address == "env.action_repeat" and value != env.action_repeat:
+            env = env.model_copy(update={"action_repeat": value})
+            facts = task_facts(env)  # episode length and probes in agent steps
     return tree, derived
 
 

@@ -239,6 +239,13 @@ class MbrlEnv:
         reward = self._env.unwrapped.compute_reward(achieved, goal, None)
         return np.asarray(reward, dtype=np.float32)
 
+    @property
+    def raw_dt(self) -> float | None:
+        """Seconds of one raw env step, where the task states it (MuJoCo, dm_control,
+        Pendulum): what an action repeat is derived from."""
+        dt = getattr(self._env.unwrapped, "dt", None)
+        return float(dt) if isinstance(dt, (int, float)) and dt > 0 else None
+
     def render_frame(self) -> np.ndarray:
         """A frame for videos (the observation itself for pixel tasks)."""
         return self._frame()
