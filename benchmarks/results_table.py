@@ -7,8 +7,9 @@ written by hand).
 
 Results: every `benchmarks/results/*.json` that `sample_efficiency.py --out` (one preset)
 or `suite.py --out` (a method on each task) wrote, one row per preset or task: steps to
-target per seed and their median, final returns, one seed's wall time and where it went,
-planning latency, and the machine, thread layout and commit it ran on.
+target per seed and their median, SAC's median beside it (suite.py --vs-sac), final
+returns, one seed's wall time and where it went, planning latency, and the machine, thread
+layout and commit it ran on.
 
 Speed: `benchmarks/speed/loop-speed.json` (`loop_speed.py --out`: whole runs of this tree
 and an older revision, alternating) and `benchmarks/speed/plan-speed.json`
@@ -30,8 +31,8 @@ SPEED_BEGIN, SPEED_END = "<!-- speed:begin -->", "<!-- speed:end -->"
 SHARES = (("collect", "time/collect_s"), ("fit", "time/fit_s"), ("actor", "time/actor_s"),
           ("eval", "time/evaluate_s"))  # fmt: skip
 COLUMNS = ("preset", "task", "target", "real steps to target, per seed", "median",
-           "final return, per seed", "wall per seed", "time split", "plan ms/action",
-           "measured on")  # fmt: skip
+           "SAC's median (ratio)", "final return, per seed", "wall per seed", "time split",
+           "plan ms/action", "measured on")  # fmt: skip
 
 
 def _steps(value: float | int | None) -> str:
@@ -59,6 +60,18 @@ def _split(runs: list[dict]) -> str:
     return " · ".join(parts) or "-"
 
 
+def _sac(result: dict) -> str:
+    """SAC's median steps to target on the same seeds (suite.py --vs-sac), and how many
+    times fewer the preset needed."""
+    sac = result.get("sac")
+    if sac is None:
+        return "-"
+    ratio, at_least = result.get("sac_over_mbrl"), result.get("sac_over_mbrl_at_least")
+    if ratio:
+        return f"{_steps(sac['median_steps_to_target'])} ({ratio:.1f}x)"
+    return _steps(sac["median_steps_to_target"]) + (f" (> {at_least:.1f}x)" if at_least else "")
+
+
 def row(result: dict) -> list[str]:
     runs = result["runs"]
     machine = result.get("machine", {})
@@ -72,6 +85,7 @@ def row(result: dict) -> list[str]:
         f"success {target:g}" if result["metric"].endswith("success_rate") else f"{target:g}",
         ", ".join(_steps(s) for s in result["steps_to_target"]),
         f"**{_steps(result['median_steps_to_target'])}**",
+        _sac(result),
         ", ".join("-" if r.get("final") is None else f"{r['final']:.1f}" for r in runs),
         f"{_minutes(statistics.median(walls))} (median)" if walls else "-",
         _split(runs),

@@ -172,6 +172,9 @@ def main() -> None:
             entry["sac"] = {"steps_to_target": sac_reached, "median_steps_to_target": sac_median}
             both = sac_median is not None and entry["median_steps_to_target"] is not None
             entry["sac_over_mbrl"] = sac_median / entry["median_steps_to_target"] if both else None
+            if sac_median is None and entry["median_steps_to_target"] is not None:
+                # SAC's median seed ran out of steps: the ratio is at least this
+                entry["sac_over_mbrl_at_least"] = args.sac_steps / entry["median_steps_to_target"]
         results.append(entry)
     text = json.dumps(
         {"method": args.method, "results": results, "wall_s": time.perf_counter() - started},

@@ -40,3 +40,19 @@ def test_the_suite_runs_a_method_preset_and_resumes_without_rerunning(tmp_path) 
     parents = [r for r in client.search_runs([experiment.experiment_id])
                if "mlflow.parentRunId" not in r.data.tags]  # fmt: skip
     assert len(parents) == 1
+
+
+def test_the_results_table_puts_sacs_median_and_the_ratio_beside_the_methods() -> None:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import results_table
+
+    result = {"preset": "tdmpc on reacher", "env": "Reacher-v5", "metric": "eval/return_mean",
+              "target": -6, "steps_to_target": [1400, 800, 800], "median_steps_to_target": 800,
+              "runs": [{"final": -3.3}, {"final": -3.3}, {"final": -3.0}]}  # fmt: skip
+    column = results_table.COLUMNS.index("SAC's median (ratio)")
+    assert results_table.row(result)[column] == "-"  # no SAC in that run
+    beside = {**result, "sac": {"median_steps_to_target": 8000}, "sac_over_mbrl": 10.0}
+    assert results_table.row(beside)[column] == "8,000 (10.0x)"
+    never = {**result, "sac": {"median_steps_to_target": None}, "sac_over_mbrl": None,
+             "sac_over_mbrl_at_least": 62.5}  # fmt: skip
+    assert results_table.row(never)[column] == "never (> 62.5x)"

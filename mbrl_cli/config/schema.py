@@ -69,7 +69,10 @@ class EvaluateConfig(Section):
         "random", description="Policy to evaluate."
     )
     every: int = Field(
-        0, ge=0, description="Inside a loop: evaluate every this many real steps (0: each pass)."
+        0,
+        ge=0,
+        description="Inside a loop: evaluate at the first pass end at least this many real "
+        "steps after the last evaluation (0: each pass).",
     )
     in_loop: bool = Field(
         True,
