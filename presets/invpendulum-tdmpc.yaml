@@ -4,6 +4,6 @@ target_return: 950
 env:
   id: InvertedPendulum-v5
 loop:
-  env_steps: 5000          # seeds 0, 1 reached 1000 at 3,200 steps and held it (docs/history.md)
+  env_steps: 5000          # seeds 0, 1, 2 reached 950 at 2,600, 2,000, 1,400 and held it (README)
 evaluate:
   every: 500
