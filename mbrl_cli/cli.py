@@ -395,7 +395,10 @@ def _register_stage_command(stage: str, inputs: tuple[str, ...], doc: str) -> No
         inspect.Parameter("as_json", kind, default=False, annotation=JsonOpt),
         inspect.Parameter("reuse", kind, default=None, annotation=ReuseOpt),
     ]
-    command.__signature__ = inspect.Signature([*shared, *options, *common])  # type: ignore[attr-defined]
+    signature = inspect.Signature([*shared, *options, *common])
+    command.__signature__ = signature  # type: ignore[attr-defined]
+    # typer >= 0.29.5 reads the annotations as well as the signature: both say the same
+    command.__annotations__ = {p.name: p.annotation for p in signature.parameters.values()}
     command.__doc__ = doc
     command.__name__ = stage.replace("-", "_")
     app.command(stage)(command)
