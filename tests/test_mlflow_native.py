@@ -10,7 +10,8 @@ from tests.conftest import TINY
 
 
 def test_dataset_inputs_logged_model_and_system_metrics(cli, client, monkeypatch) -> None:
-    monkeypatch.setenv("MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL", "1")
+    # a tiny run in a warm process lasts ~0.6 s: the monitor samples well within it
+    monkeypatch.setenv("MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL", "0.1")
     result = cli("run", "quickstart", *TINY, "--json", "--experiment", "native-records")
     assert result.exit_code == 0, result.stderr
     summary = json.loads(result.stdout)
