@@ -45,6 +45,22 @@ def _median_steps(reached: list[int | None]) -> float | None:
     return None if median == float("inf") else median
 
 
+def beside_sac(sac: list[dict], target: float, median: float | None, sac_steps: int) -> dict:
+    """SAC's steps to target on the same seeds and how many times more they are than the
+    preset's median (`sac_over_mbrl`; when SAC's median seed ran out of its `sac_steps`,
+    null, and `sac_over_mbrl_at_least`)."""
+    reached = [steps_to_target(r.get("history", []), target) for r in sac]
+    sac_median = _median_steps(reached)
+    both = sac_median is not None and median is not None
+    out = {
+        "sac": {"steps_to_target": reached, "median_steps_to_target": sac_median},
+        "sac_over_mbrl": sac_median / median if both else None,
+    }
+    if sac_median is None and median is not None:
+        out["sac_over_mbrl_at_least"] = sac_steps / median
+    return out
+
+
 @dataclass
 class Job:
     """One child process: a preset's `mbrl run` or a SAC run, and how to read what a
@@ -309,17 +325,8 @@ def main() -> None:
         "machine": _machine(),
     }
     if args.vs_sac:
-        sac_steps = [steps_to_target(r.get("history", []), target) for r in sac]
-        sac_median = _median_steps(sac_steps)
-        result["sac"] = {
-            "steps_to_target": sac_steps,
-            "median_steps_to_target": sac_median,
-            "runs": sac,
-        }
-        both = sac_median is not None and median is not None
-        result["sac_over_mbrl"] = sac_median / median if both else None
-        if sac_median is None and median is not None:  # SAC's median seed ran out of steps
-            result["sac_over_mbrl_at_least"] = args.sac_steps / median
+        result.update(beside_sac(sac, target, median, args.sac_steps))
+        result["sac"]["runs"] = sac
     text = json.dumps(result, indent=2, default=str)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -29,6 +29,7 @@ from sample_efficiency import (  # this folder, on sys.path when run as a script
     State,
     _machine,
     _median_steps,
+    beside_sac,
     preset_job,
     run_jobs,
     sac_job,
@@ -167,14 +168,7 @@ def main() -> None:
         }
         if args.vs_sac:
             sac = [state.done.get(_key("sac", task, s), {}) for s in task_seeds]
-            sac_reached = [steps_to_target(r.get("history", []), target) for r in sac]
-            sac_median = _median_steps(sac_reached)
-            entry["sac"] = {"steps_to_target": sac_reached, "median_steps_to_target": sac_median}
-            both = sac_median is not None and entry["median_steps_to_target"] is not None
-            entry["sac_over_mbrl"] = sac_median / entry["median_steps_to_target"] if both else None
-            if sac_median is None and entry["median_steps_to_target"] is not None:
-                # SAC's median seed ran out of steps: the ratio is at least this
-                entry["sac_over_mbrl_at_least"] = args.sac_steps / entry["median_steps_to_target"]
+            entry.update(beside_sac(sac, target, entry["median_steps_to_target"], args.sac_steps))
         results.append(entry)
     text = json.dumps(
         {"method": args.method, "results": results, "wall_s": time.perf_counter() - started},

@@ -42,8 +42,8 @@ def test_the_suite_runs_a_method_preset_and_resumes_without_rerunning(tmp_path) 
     assert len(parents) == 1
 
 
-def test_the_results_table_puts_sacs_median_and_the_ratio_beside_the_methods() -> None:
-    sys.path.insert(0, str(ROOT / "benchmarks"))
+def test_the_results_table_puts_sacs_median_and_the_ratio_beside_the_methods(monkeypatch) -> None:
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     import results_table
 
     result = {"preset": "tdmpc on reacher", "env": "Reacher-v5", "metric": "eval/return_mean",
