@@ -11,7 +11,8 @@ appended to a state file beside the store as it ends, so a killed suite continue
 the same tasks and seeds (its evaluation every 1,000 steps on 5 episodes). HalfCheetah's
 target is SAC's median return after 100,000 steps, measured first (it needs --vs-sac).
 The JSON's `results` are in the format of sample_efficiency.py's, one per task, so
-`results_table.py` renders them into the README's table.
+`results_table.py` renders them into the README's table. `--out` replaces the entries of
+the tasks this call ran and keeps the file's others.
 """
 
 from __future__ import annotations
@@ -80,6 +81,19 @@ TASKS = {
 
 def _key(kind: str, task: Task, seed: int) -> str:
     return f"{kind}/{task.name}/{seed}"
+
+
+def _merged(out: Path, report: dict) -> dict:
+    """The report, with the tasks of an earlier one in `out` that this call did not run
+    kept: a suite is often measured a few tasks at a time, with or without SAC."""
+    if not out.exists():
+        return report
+    earlier = json.loads(out.read_text())
+    if earlier.get("method") != report["method"]:
+        return report
+    fresh = {entry["preset"]: entry for entry in report["results"]}
+    kept = [fresh.pop(e["preset"], e) for e in earlier.get("results", [])]
+    return {**report, "results": kept + list(fresh.values())}
 
 
 def _run(pending: list[tuple[str, object]], state: State, jobs: int) -> None:
@@ -170,14 +184,12 @@ def main() -> None:
             sac = [state.done.get(_key("sac", task, s), {}) for s in task_seeds]
             entry.update(beside_sac(sac, target, entry["median_steps_to_target"], args.sac_steps))
         results.append(entry)
-    text = json.dumps(
-        {"method": args.method, "results": results, "wall_s": time.perf_counter() - started},
-        indent=2,
-        default=str,
-    )
+    report = {"method": args.method, "results": results, "wall_s": time.perf_counter() - started}
+    text = json.dumps(report, indent=2, default=str)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+        merged = _merged(args.out, report)
+        args.out.write_text(json.dumps(merged, indent=2, default=str) + "\n")
     print(text)
     missing = sum("error" in r for e in results for r in e["runs"])
     sys.exit(1 if missing else 0)

@@ -56,3 +56,25 @@ def test_the_results_table_puts_sacs_median_and_the_ratio_beside_the_methods(mon
     never = {**result, "sac": {"median_steps_to_target": None}, "sac_over_mbrl": None,
              "sac_over_mbrl_at_least": 62.5}  # fmt: skip
     assert results_table.row(never)[column] == "never (> 62.5x)"
+
+
+def test_out_keeps_the_tasks_an_earlier_call_measured_and_replaces_the_ones_run_again(
+    tmp_path, monkeypatch
+) -> None:
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import suite
+
+    out = tmp_path / "suite.json"
+
+    def report(*entries: tuple[str, int]) -> dict:
+        return {"method": "tdmpc",
+                "results": [{"preset": f"tdmpc on {t}", "median_steps_to_target": n}
+                            for t, n in entries]}  # fmt: skip
+
+    out.write_text(json.dumps(report(("a", 1), ("b", 2))))
+    again = report(("b", 3), ("c", 4))
+    merged = suite._merged(out, again)
+    assert [(e["preset"], e["median_steps_to_target"]) for e in merged["results"]] == [
+        ("tdmpc on a", 1), ("tdmpc on b", 3), ("tdmpc on c", 4)]  # fmt: skip
+    other = {"method": "pets", "results": [{"preset": "pets on a"}]}
+    assert suite._merged(out, other) == other  # another method's file is not mixed in
