@@ -7,9 +7,9 @@ written by hand).
 
 Results: every `benchmarks/results/*.json` that `sample_efficiency.py --out` (one preset)
 or `suite.py --out` (a method on each task) wrote, one row per preset or task: steps to
-target per seed and their median, SAC's median beside it (suite.py --vs-sac), final
-returns, one seed's wall time and where it went, planning latency, and the machine, thread
-layout and commit it ran on.
+target per seed and their median, SAC's median beside it (suite.py --vs-sac), the final
+evaluation (in the target's metric), one seed's wall time and where it went, planning
+latency, and the machine, thread layout and commit it ran on.
 
 Speed: `benchmarks/speed/loop-speed.json` (`loop_speed.py --out`: whole runs of this tree
 and an older revision, alternating) and `benchmarks/speed/plan-speed.json`
@@ -31,7 +31,7 @@ SPEED_BEGIN, SPEED_END = "<!-- speed:begin -->", "<!-- speed:end -->"
 SHARES = (("collect", "time/collect_s"), ("fit", "time/fit_s"), ("actor", "time/actor_s"),
           ("eval", "time/evaluate_s"))  # fmt: skip
 COLUMNS = ("preset", "task", "target", "real steps to target, per seed", "median",
-           "SAC's median (ratio)", "final return, per seed", "wall per seed", "time split",
+           "SAC's median (ratio)", "final evaluation, per seed", "wall per seed", "time split",
            "plan ms/action", "measured on")  # fmt: skip
 
 

@@ -185,7 +185,7 @@ def preset_job(preset: str, seed: int, overrides: list[str], uri: str, metric: s
             "seed": seed,
             "run_id": summary["run_id"],
             "history": history,
-            "final": parent.get("final/eval_return_mean"),
+            "final": parent.get("final/" + metric.replace("/", "_")),  # the target's metric
             "wall_s": wall,
             "plan_ms_per_action": statistics.median(planning) if planning else None,
             "time": {k: v for k, v in parent.items() if k.startswith("time/")},
