@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -40,6 +39,7 @@ from world_models import matmul_gflops
 from mbrl_cli.envs import make_env
 from mbrl_cli.envs.derive import resolve_task_config
 from mbrl_cli.models import build_model
+from mbrl_cli.pipeline.provenance import cpu_name
 from mbrl_cli.policies.latent import PlanningPolicy
 
 PLANNING_PRESETS = (
@@ -51,17 +51,6 @@ PLANNING_PRESETS = (
     "invpendulum-pixels-tdmpc",
 )
 CAMERA_MS = 50.0  # 20 Hz, the rate of the camera
-
-
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _median_ms(act: Callable[[], object], repeats: int) -> tuple[float, float]:
@@ -134,7 +123,7 @@ def main() -> None:
         presets[name] = result
     report = {
         "threads": args.threads,
-        "cpu": _cpu_name(),
+        "cpu": cpu_name(),
         "torch": torch.__version__,
         "gemm_gflops": round(rate, 1),
         "overrides": args.override,

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import IO
 
 from mbrl_cli.envs.derive import resolve_task_config
+from mbrl_cli.pipeline.provenance import cpu_name
 from mbrl_cli.tracking import MetricPoint, TrackingStore
 
 
@@ -254,13 +255,8 @@ def _machine() -> dict:
         check=False,
         cwd=Path(__file__).resolve().parent,
     ).stdout.strip()
-    cpu = next(
-        (line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-         if line.startswith("model name")),
-        "unknown",
-    ) if Path("/proc/cpuinfo").exists() else "unknown"  # fmt: skip
     return {
-        "cpu": cpu,
+        "cpu": cpu_name(),
         "cores": len(os.sched_getaffinity(0)),
         "commit": commit or None,
         "date": time.strftime("%Y-%m-%d"),

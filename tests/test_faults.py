@@ -94,6 +94,20 @@ def test_reproduce_lists_what_differs(cli, monkeypatch) -> None:
     result = cli("reproduce", first["run_id"])
     assert result.exit_code == 1
     assert "differ" in result.stderr
+    assert "logged on" not in result.stderr  # the same CPU
+
+
+def test_reproduce_warns_that_the_run_was_logged_on_another_cpu(cli, monkeypatch) -> None:
+    """Floats round differently between CPUs: a re-run elsewhere says so before it compares."""
+    from mbrl_cli.pipeline import provenance
+
+    first = json.loads(cli("run", "quickstart", *TINY, "--json", "--experiment", "repro").stdout)
+    logged_on = provenance.cpu_name()
+    monkeypatch.setattr(provenance, "cpu_name", lambda: "Another CPU 9000")
+    result = cli("reproduce", first["run_id"])
+    said = " ".join(result.stderr.split())  # the console wraps long lines
+    assert f"logged on {logged_on}, this is Another CPU 9000" in said
+    assert result.exit_code == 0  # only the name differs here: the numbers still equal
 
 
 def test_one_seed_gives_bitwise_identical_metric_histories(cli, tracking_uri) -> None:

@@ -257,8 +257,15 @@ def resume(store: TrackingStore, run_id: str):
 
 
 def code_warnings(store: TrackingStore, run_id: str) -> list[str]:
-    """Where the code that logged a run differs from the code running now."""
-    from mbrl_cli.pipeline.provenance import code_digest, git_state
+    """Where the code, packages or CPU that logged a run differ from these: each can change
+    a re-run's numbers."""
+    from mbrl_cli.pipeline.provenance import (
+        TRACKED_PACKAGES,
+        code_digest,
+        cpu_name,
+        git_state,
+        package_versions,
+    )
 
     tags = store.get_run(run_id).tags
     warnings = []
@@ -268,6 +275,16 @@ def code_warnings(store: TrackingStore, run_id: str) -> list[str]:
         warnings.append(f"the run was logged at git commit {then[:12]}, this is {now[:12]}")
     if tags.get(tag.CODE_DIGEST) and tags[tag.CODE_DIGEST] != code_digest():
         warnings.append("mbrl's source differs from the one that logged the run")
+    versions = package_versions()
+    for package in TRACKED_PACKAGES:
+        logged, here = tags.get(tag.version_tag(package)), versions[tag.version_tag(package)]
+        if logged and logged != here:
+            warnings.append(f"the run was logged with {package} {logged}, this is {here}")
+    if tags.get(tag.CPU) and tags[tag.CPU] != cpu_name():
+        warnings.append(
+            f"the run was logged on {tags[tag.CPU]}, this is {cpu_name()}: "
+            "its float kernels can round the same seed differently"
+        )
     return warnings
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import platform
 import subprocess
 from importlib import metadata
 from pathlib import Path
@@ -47,6 +48,18 @@ def code_digest() -> str:
     return digest.hexdigest()[:16]
 
 
+@functools.cache
+def cpu_name() -> str:
+    """The CPU's model name: one seed at one thread count repeats bit for bit on the same
+    CPU, not always on another one (its kernels round differently)."""
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine() or "unknown"
+
+
 def package_versions() -> dict[str, str]:
     versions = {tag.VERSION: __version__}
     for package in TRACKED_PACKAGES:
@@ -62,6 +75,7 @@ def run_tags(config: RunConfig, preset: str) -> dict[str, str]:
 
     return {
         tag.THREADS: str(torch.get_num_threads()),
+        tag.CPU: cpu_name(),
         tag.PRESET: preset,
         tag.CONFIG_HASH: config_hash(config),
         tag.PIPELINE_NAME: config.pipeline,

@@ -26,6 +26,7 @@ VERSION = "mbrl.version"  # mbrl's own; `VERSION.<package>` for the others
 INPUT_PREFIX = "mbrl.input."  # + artifact name: the URI a run was given
 REPRODUCES = "mbrl.reproduces"
 THREADS = "mbrl.threads"  # torch's intra-op threads: float reductions depend on them
+CPU = "mbrl.cpu"  # the CPU model: its float kernels round a seed's numbers their own way
 EVAL_OVERLAP = "mbrl.eval_overlap"  # in-loop evaluations in a worker: how the threads split
 DERIVED = "mbrl.derived"  # the config addresses derived from the task ("auto"), space-separated
 
