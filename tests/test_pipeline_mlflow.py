@@ -53,7 +53,8 @@ def test_quickstart_parent_nested_params_metrics_tags(cli, client, tracking_uri)
     assert parent.data.params["plan.method"] == "cem"
     tags = parent.data.tags
     for key in ("mbrl.config_hash", "mbrl.preset", "mbrl.version.torch", "mbrl.version.mujoco",
-                "mbrl.version.mlflow", "mbrl.version.gymnasium", "mbrl.version"):  # fmt: skip
+                "mbrl.version.mlflow", "mbrl.version.gymnasium", "mbrl.version",
+                "mbrl.cpu"):  # fmt: skip
         assert tags.get(key), key
     assert tags["mbrl.preset"] == "quickstart"
 
