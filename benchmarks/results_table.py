@@ -43,7 +43,12 @@ def _minutes(seconds: float) -> str:
     return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
 
 
-def _machine_line(machine: dict, threads: str) -> str:
+def _machine_line(machine: dict | list[dict], threads: str) -> str:
+    """The machine, thread layout and commit; per group of seeds where they differ."""
+    if isinstance(machine, list):
+        return " · ".join(f"seed{'s' * (len(m['seeds']) > 1)} "
+                          f"{', '.join(str(s) for s in m['seeds'])}: {_machine_line(m, threads)}"
+                          for m in machine)  # fmt: skip
     cores = machine.get("cores", "?")
     return (f"{cores} core{'' if cores == 1 else 's'} ({machine.get('cpu', '?')}), {threads}; "
             f"{machine.get('commit', '?')}, {machine.get('date', '?')}")  # fmt: skip

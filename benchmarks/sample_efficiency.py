@@ -132,8 +132,8 @@ def run_jobs(
                     if stopped:
                         continue
                     job = jobs[index]
-                    if child.returncode == 0:
-                        results[index] = job.read(out.read(), wall)
+                    if child.returncode == 0:  # where it ran: a resumed suite spans sessions
+                        results[index] = {**job.read(out.read(), wall), "machine": _machine()}
                     else:
                         error = err.read().strip().splitlines()[-1:]
                         results[index] = {"seed": job.seed, "error": error, "wall_s": wall}
@@ -263,6 +263,21 @@ def _machine() -> dict:
     }
 
 
+def machines(runs: list[dict]) -> dict | list[dict]:
+    """Where an entry's runs were measured: one machine, or (runs resumed in another
+    session, on another machine or commit) each with the seeds it ran. A run recorded
+    without one ran here."""
+    groups: dict[str, dict] = {}
+    for run in runs:
+        machine = run.get("machine") or _machine()
+        key = json.dumps(machine, sort_keys=True)
+        groups.setdefault(key, {**machine, "seeds": []})["seeds"].append(run.get("seed"))
+    if len(groups) <= 1:
+        return next(({k: v for k, v in g.items() if k != "seeds"} for g in groups.values()),
+                    _machine())  # fmt: skip
+    return list(groups.values())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset")
@@ -318,7 +333,7 @@ def main() -> None:
         "runs": runs,
         "wall_s": time.perf_counter() - started,
         "jobs": args.jobs,
-        "machine": _machine(),
+        "machine": machines(runs),
     }
     if args.vs_sac:
         result.update(beside_sac(sac, target, median, args.sac_steps))

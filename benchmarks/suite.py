@@ -28,9 +28,9 @@ from pathlib import Path
 
 from sample_efficiency import (  # this folder, on sys.path when run as a script
     State,
-    _machine,
     _median_steps,
     beside_sac,
+    machines,
     preset_job,
     run_jobs,
     sac_job,
@@ -178,7 +178,7 @@ def main() -> None:
             "median_steps_to_target": _median_steps(reached),
             "runs": runs,
             "jobs": args.jobs,
-            "machine": _machine(),
+            "machine": machines(runs),
         }
         if args.vs_sac:
             sac = [state.done.get(_key("sac", task, s), {}) for s in task_seeds]

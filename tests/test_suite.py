@@ -78,3 +78,22 @@ def test_out_keeps_the_tasks_an_earlier_call_measured_and_replaces_the_ones_run_
         ("tdmpc on a", 1), ("tdmpc on b", 3), ("tdmpc on c", 4)]  # fmt: skip
     other = {"method": "pets", "results": [{"preset": "pets on a"}]}
     assert suite._merged(out, other) == other  # another method's file is not mixed in
+
+
+def test_runs_resumed_on_another_machine_say_which_seeds_ran_where(monkeypatch) -> None:
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import results_table
+    import sample_efficiency
+
+    amd = {"cpu": "AMD EPYC", "cores": 2, "commit": "e916f49", "date": "2026-12-20"}
+    intel = {"cpu": "Intel Xeon", "cores": 2, "commit": "0db33cd", "date": "2026-12-21"}
+    runs = [{"seed": 0, "machine": amd}, {"seed": 1, "machine": amd},
+            {"seed": 2, "machine": intel}]  # fmt: skip
+    assert sample_efficiency.machines(runs[:2]) == amd
+    both = sample_efficiency.machines(runs)
+    assert both == [{**amd, "seeds": [0, 1]}, {**intel, "seeds": [2]}]
+    line = results_table._machine_line(both, "seeds in turn")
+    assert line == (
+        "seeds 0, 1: 2 cores (AMD EPYC), seeds in turn; e916f49, 2026-12-20 · "
+        "seed 2: 2 cores (Intel Xeon), seeds in turn; 0db33cd, 2026-12-21"
+    )
