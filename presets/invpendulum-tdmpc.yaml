@@ -4,6 +4,7 @@ target_return: 950
 env:
   id: InvertedPendulum-v5
 loop:
-  env_steps: 5000          # seeds 0, 1, 2 reached 950 at 2,600, 2,000, 1,400 and held it (README)
+  env_steps: 5000          # seeds 0-4 reached 950 at 2,600, 2,000, 1,400, never, 5,000;
+                           # the four that reached it held it (README)
 evaluate:
   every: 500
