@@ -267,15 +267,15 @@ def machines(runs: list[dict]) -> dict | list[dict]:
     """Where an entry's runs were measured: one machine, or (runs resumed in another
     session, on another machine or commit) each with the seeds it ran. A run recorded
     without one ran here."""
-    groups: dict[str, dict] = {}
+    here = _machine()
+    groups: dict[str, tuple[dict, list]] = {}
     for run in runs:
-        machine = run.get("machine") or _machine()
+        machine = run.get("machine") or here
         key = json.dumps(machine, sort_keys=True)
-        groups.setdefault(key, {**machine, "seeds": []})["seeds"].append(run.get("seed"))
+        groups.setdefault(key, (machine, []))[1].append(run.get("seed"))
     if len(groups) <= 1:
-        return next(({k: v for k, v in g.items() if k != "seeds"} for g in groups.values()),
-                    _machine())  # fmt: skip
-    return list(groups.values())
+        return next(iter(groups.values()), (here, []))[0]
+    return [{**machine, "seeds": seeds} for machine, seeds in groups.values()]
 
 
 def main() -> None:
