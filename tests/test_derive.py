@@ -53,6 +53,17 @@ def test_the_tdmpc_preset_derives_its_task_settings(env_id, expected) -> None:
     assert config.model.tdmpc.episodic is expected["model.tdmpc.episodic"]
 
 
+@pytest.mark.parametrize(
+    ("env_id", "floored"), [("InvertedPendulum-v5", True), ("Pendulum-v1", False)]
+)
+def test_return_floor_auto_is_on_where_random_episodes_end(env_id, floored) -> None:
+    config, derived = resolve_task_config(
+        "tdmpc", [f"env.id={env_id}", "model.tdmpc.return_floor=auto"]
+    )
+    assert config.model.tdmpc.return_floor is floored
+    assert {d.address: d.value for d in derived}["model.tdmpc.return_floor"] is floored
+
+
 def test_a_given_value_wins_and_plans_follow_the_models_discount() -> None:
     config, derived = resolve_task_config("tdmpc", ["model.discount=0.99"])
     assert "model.discount" not in {d.address for d in derived}

@@ -268,6 +268,45 @@ def test_tdmpc_q_learns_the_step_that_ends_an_episode() -> None:
         assert (alive[:2] < 0.1).all() and (alive[2:] > 0.95).all(), (seed, alive)
 
 
+def test_windows_carry_the_return_observed_to_a_termination() -> None:
+    """Each transition's discounted return to the end of an episode that terminated; none
+    (NaN) in an episode the time limit cut, whose future is unknown."""
+    episodes = walled_episodes(40, steps=12)
+    sampler = SequenceSampler(episodes, 3, CPU, pad_ends=True, returns_discount=0.9)
+    batch = sampler.batch(np.arange(sampler.num_windows))
+    assert "returns" not in SequenceSampler(episodes, 3, CPU, pad_ends=True).batch(np.arange(1))
+    first, n = 0, 0
+    for episode in episodes:
+        n = len(episode["actions"])
+        rewards = episode["rewards"].astype(np.float64)
+        expected = [sum(0.9**k * r for k, r in enumerate(rewards[t:])) for t in range(n)]
+        got = sampler.returns[first : first + n]
+        if episode["terminated"][-1]:
+            np.testing.assert_allclose(got, expected, rtol=1e-5)
+        else:
+            assert np.isnan(got).all()
+        first += n
+    assert batch["returns"].shape == batch["rewards"].shape
+    ended = batch["terminated"].any(1)
+    assert ended.any() and not torch.isnan(batch["returns"][ended]).any()
+
+
+def test_tdmpc_return_floor_carries_an_end_far_ahead_back_at_once() -> None:
+    """Random walks between walls last ~25 steps from the middle. With slow targets (rate
+    0.01) 150 updates carry rewards back a step or two: Q of the middle reads 2-3 on
+    seeds 0 and 1. Floored by the returns observed to each fall, it reads what was seen."""
+    q = {}
+    for floor in (False, True):
+        cfg = ModelConfig(kind="tdmpc", hidden=32, latent_dim=16, updates=150, discount=0.99,
+                          tdmpc={"episodic": True, "return_floor": floor})  # fmt: skip
+        model = _fit(cfg, walled_spec(), walled_episodes(200)).model.eval()
+        xs, stay = torch.tensor([[0.0], [0.9]]), torch.zeros(2, 1)
+        with torch.no_grad():
+            q[floor] = model._q_all(model.initial_latent(xs), stay).mean(0).numpy()
+    assert q[False][0] < 5.0 and q[True][0] > 12.0, q
+    assert q[True][1] < q[True][0] - 5.0, q  # near the wall less is left, and Q knows it
+
+
 def test_tdmpc_loss_ignores_what_follows_an_episodes_end() -> None:
     """Padded windows: whatever lies past the end (the last observation repeated) counts
     for nothing, and a batch with nothing padded gives the unpadded loss."""

@@ -156,6 +156,14 @@ class TDMPCModelConfig(Section):
         lt=1.0,
         description="episodic: share of each batch drawn from windows ending in a termination.",
     )
+    return_floor: bool = Field(
+        False,
+        description="TD targets no lower than the discounted return that was observed to an "
+        "episode's termination (a lower bound of Q where the task is deterministic): what "
+        "lies a hundred steps ahead, a cart reaching the end of its rail, is known at once "
+        "instead of after a hundred target updates. Episodes cut by the time limit, and "
+        "windows with hindsight goals, have no such bound.",
+    )
 
 
 class RSSMModelConfig(Section):

@@ -28,6 +28,7 @@ class SequenceSampler:
         relabel: GoalRelabeler | None = None,
         end_fraction: float = 0.0,
         pad_ends: bool = False,
+        returns_discount: float | None = None,
     ) -> None:
         """With `shorten`, windows shrink to the longest episode when none is long enough
         (early random data on tasks that end fast, such as InvertedPendulum). With
@@ -36,7 +37,10 @@ class SequenceSampler:
         With `pad_ends`, windows also start at every step of an episode that terminated and
         run past its end, padded (last observation repeated) and masked: without them a
         window longer than an episode never sees it, and an agent whose episodes all end
-        fast (a pole that falls in 5 steps) never shows its model a fall."""
+        fast (a pole that falls in 5 steps) never shows its model a fall. With
+        `returns_discount`, batches carry `returns` [B, L]: each transition's discounted
+        return to the termination that ended its episode (NaN where the episode did not
+        terminate, or the window has hindsight goals)."""
         self.device = device
         self.relabel = relabel
         self.end_fraction = end_fraction
@@ -64,6 +68,11 @@ class SequenceSampler:
         self.trans_starts = np.concatenate(trans_starts)
         self.episode_last = np.concatenate(episode_last)
         self.real_steps = np.concatenate(real_steps)  # transitions before a window's end
+        self.returns = (
+            None
+            if returns_discount is None
+            else _returns_to_termination(self.flat, trans_offsets, ended, returns_discount)
+        )
         last_transition = self.trans_starts + self.real_steps - 1
         self.end_windows = np.flatnonzero(self.flat["terminated"][last_transition])
         if relabel is not None and "achieved" not in self.flat:
@@ -87,10 +96,13 @@ class SequenceSampler:
         }
         if self.pad_ends:
             out["mask"] = np.arange(self.length) < real
+        if self.returns is not None:
+            out["returns"] = self.returns[trans_idx]
         if "states" in self.flat:
             out["states"] = self.flat["states"][obs_idx]
         if self.relabel is not None and rng is not None:
             self.relabel.apply(out, self.flat["achieved"], obs_idx, self.episode_last[index], rng)
+            out.pop("returns", None)  # the rewards of other goals: no observed return bounds them
         return {k: torch.as_tensor(v, device=self.device) for k, v in out.items()}
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
@@ -99,6 +111,23 @@ class SequenceSampler:
             ends = int(round(self.end_fraction * batch_size))
             index[:ends] = self.end_windows[rng.integers(len(self.end_windows), size=ends)]
         return self.batch(index, rng)
+
+
+def _returns_to_termination(
+    flat: dict[str, np.ndarray], offsets: np.ndarray, ended: np.ndarray, discount: float
+) -> np.ndarray:
+    """Per transition, sum_k discount^k r_{t+k} to the end of an episode that terminated;
+    NaN in episodes that did not (what came after their last step is unknown)."""
+    rewards = flat["rewards"].astype(np.float64)
+    returns = np.full(len(rewards), np.nan, dtype=np.float32)
+    for start, steps, end in zip(offsets, flat["episode_lengths"], ended, strict=True):
+        if not end:
+            continue
+        ahead = 0.0
+        for t in range(start + steps - 1, start - 1, -1):
+            ahead = rewards[t] + discount * ahead
+            returns[t] = ahead
+    return returns
 
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:

@@ -29,6 +29,9 @@ class WorldModel(nn.Module, ABC):
     # Whether training windows run past terminations (padded, with a mask the loss honours):
     # for kinds whose windows are long beside the episodes an agent has early on.
     pads_episode_ends: bool = False
+    # The discount of the observed returns-to-go a training batch should carry ("returns",
+    # to the termination that ended each episode), or None for none.
+    returns_discount: float | None = None
     # Real steps a latent should have filtered before it is a good start for imagination:
     # 1 for kinds that encode one observation; more for a recurrent filter, whose latent
     # carries what earlier observations told it.

@@ -12,7 +12,10 @@ hundreds are learned as fast as rewards of one. TD targets are clamped to the ra
 discounted returns that the rewards seen so far allow, so a fast target Q (large `tau`)
 cannot run away on its own extrapolation. With `episodic`, a termination head
 T(z') learns where episodes end (binary cross-entropy, end windows oversampled): plans
-count rewards and the end value only while the episode is predicted to go on. Windows
+count rewards and the end value only while the episode is predicted to go on. With
+`return_floor`, no TD target is below the discounted return that was observed from that
+step to the termination that ended its episode: a bound that carries an end a hundred
+steps away back at once, where slow targets take a hundred updates per step of it. Windows
 run past an episode's end, padded and masked, so a termination sits at every window step
 and Q of an encoded state learns the target of the step that ends its episode. (SiLU
 stands in for TD-MPC2's Mish: the same shape at a sixth of the CPU cost, which planning
@@ -108,6 +111,7 @@ class TDMPCModel(WorldModel):
         self.register_buffer("obs_std", torch.ones(obs_dim))
         self.register_buffer("obs_stats_fixed", torch.tensor(False))
         self.has_continue = tc.episodic
+        self.returns_discount = cfg.discount if tc.return_floor else None
         self.end_fraction = tc.end_fraction if tc.episodic else 0.0
         self.termination_head = (
             mlp([latent, *hidden, 1], nn.SiLU, norm=True) if tc.episodic else None
@@ -195,6 +199,8 @@ class TDMPCModel(WorldModel):
             td_target = self._bounded(
                 lambda_returns(rewards, v_next, gamma * not_done, tc.td_lambda), seen
             )
+            if "returns" in batch:  # the return observed to a termination bounds Q below
+                td_target = torch.fmax(td_target, batch["returns"])
         z = self.initial_latent(obs[:, 0])
         zs, consistency, reward_loss, value_loss, end_loss = [z], 0.0, 0.0, 0.0, 0.0
         for t in range(horizon):

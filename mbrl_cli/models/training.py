@@ -102,9 +102,15 @@ class ModelTrainer:
             relabel=relabel,
             end_fraction=self.model.end_fraction,
             pad_ends=self.model.pads_episode_ends,
+            returns_discount=self.model.returns_discount,
         )
         val_s = SequenceSampler(
-            val, train_s.length, device, shorten=True, pad_ends=self.model.pads_episode_ends
+            val,
+            train_s.length,
+            device,
+            shorten=True,
+            pad_ends=self.model.pads_episode_ends,
+            returns_discount=self.model.returns_discount,
         )
         started = time.perf_counter()
         tell = progress or (lambda done, total: None)
