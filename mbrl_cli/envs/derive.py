@@ -86,12 +86,6 @@ def _episodic(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
     return facts.terminates, f"random episodes {seen} before the time limit"
 
 
-def _return_floor(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
-    if facts.terminates:
-        return True, "random episodes ended early: returns observed to those ends bound Q"
-    return False, "random episodes never ended before the time limit: no ends to bound Q by"
-
-
 def _normalize_obs(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
     wide = facts.spread_ratio > SPREAD_RATIO
     verdict = "over" if wide else "within"
@@ -127,7 +121,7 @@ RULES: dict[str, Callable[[TaskFacts, dict[str, Any]], tuple[Any, str]]] = {
     "plan.discount": _plan_discount,
     "actor.discount": _discount,
     "model.tdmpc.episodic": _episodic,
-    "model.tdmpc.return_floor": _return_floor,
+    "model.tdmpc.return_floor": _episodic,  # returns observed to those ends bound Q
     "model.tdmpc.normalize_obs": _normalize_obs,
     "model.goal_relabel": _goal_relabel,
 }
