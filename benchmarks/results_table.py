@@ -1,15 +1,17 @@
-"""The README's results and speed tables, generated from the benchmarks' JSON (never
-written by hand).
+"""The README's results and speed tables and docs/results.md's detailed results,
+generated from the benchmarks' JSON (never written by hand).
 
-    python benchmarks/results_table.py                  # print the Markdown tables
-    python benchmarks/results_table.py --write README.md  # replace the tables in the README
-    python benchmarks/results_table.py --check README.md  # exit 1 if the README's are stale
+    python benchmarks/results_table.py                    # print the Markdown tables
+    python benchmarks/results_table.py --write README.md docs/results.md  # replace them
+    python benchmarks/results_table.py --check README.md docs/results.md  # exit 1 if stale
 
 Results: every `benchmarks/results/*.json` that `sample_efficiency.py --out` (one preset)
-or `suite.py --out` (a method on each task) wrote, one row per preset or task: steps to
-target per seed and their median, SAC's median beside it (suite.py --vs-sac), the final
-evaluation (in the target's metric), one seed's wall time and where it went, planning
-latency, and the machine, thread layout and commit it ran on.
+or `suite.py --out` (a method on each task) wrote, one row per preset or task. The README
+has the summary (steps to target per seed and their median, SAC's median beside it
+(suite.py --vs-sac), how many seeds end at or above the target, one seed's wall time);
+docs/results.md has the details besides: the final evaluation per seed (in the target's
+metric), where the wall time went, planning latency, and the machine, thread layout and
+commit each seed ran on. Each file gets the tables whose markers it holds.
 
 Speed: `benchmarks/speed/loop-speed.json` (`loop_speed.py --out`: whole runs of this tree
 and an older revision, alternating) and `benchmarks/speed/plan-speed.json`
@@ -27,12 +29,16 @@ from pathlib import Path
 RESULTS = Path(__file__).resolve().parent / "results"
 SPEED = Path(__file__).resolve().parent / "speed"
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+DETAIL_BEGIN, DETAIL_END = "<!-- results-detail:begin -->", "<!-- results-detail:end -->"
 SPEED_BEGIN, SPEED_END = "<!-- speed:begin -->", "<!-- speed:end -->"
 SHARES = (("collect", "time/collect_s"), ("fit", "time/fit_s"), ("actor", "time/actor_s"),
           ("eval", "time/evaluate_s"))  # fmt: skip
 COLUMNS = ("preset", "task", "target", "real steps to target, per seed", "median",
            "SAC's median (ratio)", "final evaluation, per seed", "wall per seed", "time split",
            "plan ms/action", "measured on")  # fmt: skip
+SUMMARY_COLUMNS = ("preset", "task", "target", "real steps to target, per seed", "median",
+                   "SAC's median (ratio)", "seeds that end at the target", "wall per seed",
+                   "machine")  # fmt: skip
 
 
 def _steps(value: float | int | None) -> str:
@@ -43,6 +49,11 @@ def _minutes(seconds: float) -> str:
     return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
 
 
+def _cpu(name: str) -> str:
+    """`Intel(R) Xeon(R) Processor` as `Intel Xeon`: the marks say nothing about speed."""
+    return " ".join(w for w in name.replace("(R)", "").split() if w != "Processor")
+
+
 def _machine_line(machine: dict | list[dict], threads: str) -> str:
     """The machine, thread layout and commit; per group of seeds where they differ."""
     if isinstance(machine, list):
@@ -50,7 +61,8 @@ def _machine_line(machine: dict | list[dict], threads: str) -> str:
                           f"{', '.join(str(s) for s in m['seeds'])}: {_machine_line(m, threads)}"
                           for m in machine)  # fmt: skip
     cores = machine.get("cores", "?")
-    return (f"{cores} core{'' if cores == 1 else 's'} ({machine.get('cpu', '?')}), {threads}; "
+    cpu = _cpu(machine.get("cpu", "?"))
+    return (f"{cores} core{'' if cores == 1 else 's'} ({cpu}), {threads}; "
             f"{machine.get('commit', '?')}, {machine.get('date', '?')}")  # fmt: skip
 
 
@@ -99,6 +111,27 @@ def row(result: dict) -> list[str]:
     ]
 
 
+def _held(result: dict) -> str:
+    """Seeds whose final evaluation is at or above the target: reaching it and losing it
+    again is not learning the task."""
+    finals = [r.get("final") for r in result["runs"]]
+    held = sum(f is not None and f >= result["target"] for f in finals)
+    return f"{held} of {len(finals)}"
+
+
+def _cpus(machine: dict | list[dict]) -> str:
+    groups = machine if isinstance(machine, list) else [machine]
+    return ", ".join(dict.fromkeys(_cpu(m.get("cpu", "?")) for m in groups))
+
+
+def summary_row(result: dict) -> list[str]:
+    """The README's row: the detailed row less per-seed finals, split, latency and commit."""
+    full = row(result)
+    walls = [r["wall_s"] for r in result["runs"] if "wall_s" in r]
+    wall = _minutes(statistics.median(walls)) if walls else "-"
+    return [*full[:6], _held(result), wall, _cpus(result.get("machine", {}))]
+
+
 def _markdown(columns: tuple[str, ...], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(columns) + " |", "|" + " --- |" * len(columns)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -107,6 +140,10 @@ def _markdown(columns: tuple[str, ...], rows: list[list[str]]) -> str:
 
 def table(results: list[dict]) -> str:
     return _markdown(COLUMNS, [row(r) for r in results])
+
+
+def summary_table(results: list[dict]) -> str:
+    return _markdown(SUMMARY_COLUMNS, [summary_row(r) for r in results])
 
 
 SPEED_COLUMNS = ("preset", "wall per run", "at {rev}", "speed-up", "median steps to target",
@@ -168,27 +205,33 @@ def replaced(readme: str, generated: str, begin: str = BEGIN, end: str = END) ->
     return readme[:start] + "\n" + generated + "\n" + readme[stop:]
 
 
-def rendered(readme: str) -> str:
-    """The README with both tables as the JSON says."""
-    text = replaced(readme, table(load()))
-    return replaced(text, speed_table(), SPEED_BEGIN, SPEED_END)
+def rendered(text: str) -> str:
+    """The text with each generated table whose markers it holds as the JSON says."""
+    results = load()
+    tables = ((BEGIN, END, lambda: summary_table(results)),
+              (DETAIL_BEGIN, DETAIL_END, lambda: table(results)),
+              (SPEED_BEGIN, SPEED_END, speed_table))  # fmt: skip
+    for begin, end, generate in tables:
+        if begin in text:
+            text = replaced(text, generate(), begin, end)
+    return text
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--write", type=Path, help="replace the table in this file")
-    group.add_argument("--check", type=Path, help="exit 1 if this file's table is stale")
+    group.add_argument("--write", type=Path, nargs="+", help="replace the tables in these")
+    group.add_argument("--check", type=Path, nargs="+", help="exit 1 if a table is stale")
     args = parser.parse_args()
-    if args.write is not None:
-        args.write.write_text(rendered(args.write.read_text()))
-    elif args.check is not None:
-        current = args.check.read_text()
-        if rendered(current) != current:
-            print(f"{args.check}: a generated table is stale; run --write", file=sys.stderr)
-            sys.exit(1)
-    else:
-        print(table(load()) + "\n\n" + speed_table())
+    for path in args.write or []:
+        path.write_text(rendered(path.read_text()))
+    stale = [path for path in args.check or [] if rendered(path.read_text()) != path.read_text()]
+    for path in stale:
+        print(f"{path}: a generated table is stale; run --write", file=sys.stderr)
+    if stale:
+        sys.exit(1)
+    if args.write is None and args.check is None:
+        print(summary_table(load()) + "\n\n" + table(load()) + "\n\n" + speed_table())
 
 
 if __name__ == "__main__":

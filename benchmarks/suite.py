@@ -11,8 +11,8 @@ appended to a state file beside the store as it ends, so a killed suite continue
 the same tasks and seeds (its evaluation every 1,000 steps on 5 episodes). HalfCheetah's
 target is SAC's median return after 100,000 steps, measured first (it needs --vs-sac).
 The JSON's `results` are in the format of sample_efficiency.py's, one per task, so
-`results_table.py` renders them into the README's table. `--out` replaces the entries of
-the tasks this call ran and keeps the file's others.
+`results_table.py` renders them into the README's table and docs/results.md. `--out`
+replaces the entries of the tasks this call ran and keeps the file's others.
 """
 
 from __future__ import annotations

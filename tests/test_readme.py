@@ -63,16 +63,17 @@ def test_the_readme_is_a_short_users_document() -> None:
     assert size <= 15 * 1024, f"README.md is {size / 1024:.1f} KB; keep it under 15 KB"
 
 
-def test_the_readme_results_and_speed_tables_are_the_generated_ones() -> None:
+def test_the_readme_and_detailed_results_tables_are_the_generated_ones() -> None:
     sys.path.insert(0, str(ROOT / "benchmarks"))
     try:
         import results_table
     finally:
         sys.path.remove(str(ROOT / "benchmarks"))
-    text = README.read_text()
-    assert results_table.rendered(text) == text, (
-        "run python benchmarks/results_table.py --write README.md"
-    )
+    for page in (README, ROOT / "docs" / "results.md"):
+        text = page.read_text()
+        assert results_table.rendered(text) == text, (
+            "run python benchmarks/results_table.py --write README.md docs/results.md"
+        )
 
 
 def test_the_readme_test_command_is_the_one_ci_runs() -> None:

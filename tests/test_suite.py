@@ -58,6 +58,23 @@ def test_the_results_table_puts_sacs_median_and_the_ratio_beside_the_methods(mon
     assert results_table.row(never)[column] == "never (> 62.5x)"
 
 
+def test_the_summary_counts_only_seeds_whose_last_evaluation_holds_the_target(
+    monkeypatch,
+) -> None:
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import results_table
+
+    lost = {"preset": "tdmpc on invpendulum", "env": "InvertedPendulum-v5",
+            "metric": "eval/return_mean", "target": 950, "median_steps_to_target": 2600,
+            "steps_to_target": [2600, 2000, None], "machine": {"cpu": "Intel(R) Xeon(R) Processor"},
+            "runs": [{"final": 1000.0, "wall_s": 60}, {"final": 83.2, "wall_s": 120},
+                     {"final": 227.6, "wall_s": 90}]}  # fmt: skip
+    summary = dict(zip(results_table.SUMMARY_COLUMNS, results_table.summary_row(lost), strict=True))
+    assert summary["seeds that end at the target"] == "1 of 3"  # the 2nd reached, then lost it
+    assert summary["wall per seed"] == "1.5 min"  # the median seed
+    assert summary["machine"] == "Intel Xeon"
+
+
 def test_out_keeps_the_tasks_an_earlier_call_measured_and_replaces_the_ones_run_again(
     tmp_path, monkeypatch
 ) -> None:
