@@ -19,6 +19,7 @@ model:
     ensemble: 5
     max_epochs: 100
     patience: 10
+    episodic: auto         # a termination head when random episodes end early
 actor:
   horizon: 15
   use_value: true

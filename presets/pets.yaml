@@ -22,6 +22,7 @@ model:
     ensemble: 5
     max_epochs: 100
     patience: 10
+    episodic: auto         # a termination head when random episodes end early
 plan:
   method: cem
   horizon: 15

@@ -64,6 +64,16 @@ def test_return_floor_auto_is_on_where_random_episodes_end(env_id, floored) -> N
     assert {d.address: d.value for d in derived}["model.tdmpc.return_floor"] is floored
 
 
+@pytest.mark.parametrize("preset", ["pets", "dreamer"])
+@pytest.mark.parametrize(
+    ("env_id", "ends"), [("InvertedPendulum-v5", True), ("Pendulum-v1", False)]
+)
+def test_the_mlp_method_presets_learn_ends_where_random_episodes_end(preset, env_id, ends) -> None:
+    config, derived = resolve_task_config(preset, [f"env.id={env_id}"])
+    assert config.model.kind == "mlp" and config.model.mlp.episodic is ends
+    assert {d.address: d.value for d in derived}["model.mlp.episodic"] is ends
+
+
 def test_a_given_value_wins_and_plans_follow_the_models_discount() -> None:
     config, derived = resolve_task_config("tdmpc", ["model.discount=0.99"])
     assert "model.discount" not in {d.address for d in derived}

@@ -8,12 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from mbrl_cli.config.schema import EnvConfig, ModelConfig
+from mbrl_cli.config.schema import EnvConfig, ModelConfig, PlanConfig
+from mbrl_cli.data import Episodes
 from mbrl_cli.data.sequences import SequenceSampler
 from mbrl_cli.envs import describe_env, make_env
 from mbrl_cli.errors import UserError
 from mbrl_cli.models.checkpoint import ModelCheckpoint
 from mbrl_cli.models.layers import ShiftedConvEncoder, SimNorm
+from mbrl_cli.planning import Planner, TrajectoryScorer
 from mbrl_cli.policies import RandomPolicy
 from mbrl_cli.policies.rollout import collect_steps
 from mbrl_cli.stages.dream import open_loop_errors
@@ -247,6 +249,36 @@ def test_episodic_tdmpc_learns_where_a_known_system_ends() -> None:
     assert not ModelCheckpoint.fresh(
         ModelConfig(kind="tdmpc"), walled_spec(), CPU
     ).model.has_continue
+
+
+def test_episodic_mlp_plans_away_from_an_end_its_rewards_do_not_show() -> None:
+    """InvertedPendulum's shape: 1 per step, the step that ends included, so only the
+    termination head tells a plan through the wall from one that stays inside. CEM over
+    PETS' summed rewards, from next to each wall, then pushes inward."""
+    episodes = Episodes()
+    for episode in walled_episodes(200):
+        episodes.add({**episode, "rewards": np.ones_like(episode["rewards"])})
+    cfg = ModelConfig(kind="mlp", hidden=64, mlp={"ensemble": 2, "max_epochs": 30,
+                                                  "episodic": True})  # fmt: skip
+    model = _fit(cfg, walled_spec(), episodes).model.eval()
+    xs = torch.tensor([[-1.0], [1.0], [0.0], [0.0], [0.5], [-0.5]])
+    push = torch.tensor([[-1.0], [1.0], [1.0], [-1.0], [-1.0], [1.0]])  # out, out, then in
+    with torch.no_grad():
+        z, _ = model.imagine_step(model.initial_latent(xs), push)
+        alive = model.continue_prob(z).numpy()
+    assert (alive[:2] < 0.2).all() and (alive[2:] > 0.9).all(), alive
+    plan_cfg = PlanConfig(method="cem", horizon=3, iterations=3, samples=200, elites=20,
+                          policy_samples=0, discount=1.0)  # fmt: skip
+    scorer = TrajectoryScorer(model, 1.0, None, False)
+    torch.manual_seed(0)
+    for x, inward in ((0.9, -1.0), (-0.9, 1.0)):
+        plan = Planner(plan_cfg, scorer, None, 1).plan(torch.tensor([x]))
+        outward = scorer(torch.tensor([x]), torch.full((3, 1, 1), -inward)).total
+        # one step out ends it (the first 1 counted, little after); inside, ~1 per step
+        assert float(plan.actions[0, 0]) * inward > 0, (x, plan.actions)
+        assert plan.imagined_return > 2.5 and float(outward) < 1.5, (x, plan, outward)
+    blind = ModelCheckpoint.fresh(ModelConfig(kind="mlp"), walled_spec(), CPU).model
+    assert not blind.has_continue and blind.termination_head is None
 
 
 def test_tdmpc_q_learns_the_step_that_ends_an_episode() -> None:

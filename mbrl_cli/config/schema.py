@@ -104,6 +104,13 @@ class MlpModelConfig(Section):
     )
     max_epochs: int = Field(50, ge=1, description="Epochs per fit, with early stopping.")
     patience: int = Field(5, ge=1, description="Epochs without val improvement before stopping.")
+    episodic: bool = Field(
+        False,
+        description="Learn where episodes end: a termination head on the next state, so "
+        "plans and imagined returns stop counting past a predicted end. Where the reward "
+        "alone says nothing (InvertedPendulum pays 1 per step, fallen or not, up to the "
+        "end), a model without it cannot tell a falling pole from a balanced one.",
+    )
 
 
 class TDMPCModelConfig(Section):

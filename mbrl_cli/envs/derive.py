@@ -121,6 +121,7 @@ RULES: dict[str, Callable[[TaskFacts, dict[str, Any]], tuple[Any, str]]] = {
     "plan.discount": _plan_discount,
     "actor.discount": _discount,
     "model.tdmpc.episodic": _episodic,
+    "model.mlp.episodic": _episodic,
     "model.tdmpc.return_floor": _episodic,  # returns observed to those ends bound Q
     "model.tdmpc.normalize_obs": _normalize_obs,
     "model.goal_relabel": _goal_relabel,

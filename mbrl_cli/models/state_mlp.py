@@ -3,21 +3,24 @@
 An MLP (optionally an ensemble) maps a normalized (state, action) to the normalized
 state delta and the reward. The latent is the state itself. Because low error does not
 make a model controllable, it offers spectral normalization and a Jacobian penalty,
-and it measures its own jaggedness: the mean spectral norm of its Jacobian.
+and it measures its own jaggedness: the mean spectral norm of its Jacobian. With
+`episodic`, a termination head on the (normalized) next state learns where episodes end,
+as the tdmpc and rssm kinds' do.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
-from torch import Tensor
+import torch.nn.functional as F
+from torch import Tensor, nn
 
 from mbrl_cli.config.schema import ModelConfig
 from mbrl_cli.data import Episodes
 from mbrl_cli.data.sequences import SequenceSampler
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.models.interface import WorldModel
-from mbrl_cli.models.layers import EnsembleMLP
+from mbrl_cli.models.layers import EnsembleMLP, mlp
 
 
 class StateDynamicsModel(WorldModel):
@@ -38,6 +41,12 @@ class StateDynamicsModel(WorldModel):
         self.jacobian_penalty = cfg.mlp.jacobian_penalty
         sizes = [self.state_dim + self.action_dim, *[cfg.hidden] * cfg.layers, self.state_dim + 1]
         self.net = EnsembleMLP(self.members, sizes, spectral_norm=cfg.mlp.spectral_norm)
+        self.has_continue = cfg.mlp.episodic
+        self.termination_head = (
+            mlp([self.state_dim, cfg.hidden, cfg.hidden, 1], nn.SiLU, norm=True)
+            if cfg.mlp.episodic
+            else None
+        )
         for name, dim in (("state", self.state_dim), ("delta", self.state_dim), ("reward", 1)):
             self.register_buffer(f"{name}_mean", torch.zeros(dim))
             self.register_buffer(f"{name}_std", torch.ones(dim))
@@ -80,6 +89,14 @@ class StateDynamicsModel(WorldModel):
         reward = out[:, -1] * self.reward_std[0] + self.reward_mean[0]
         return next_state, reward
 
+    def continue_prob(self, latent: Tensor) -> Tensor:
+        if self.termination_head is None:
+            return super().continue_prob(latent)
+        return torch.sigmoid(-self._end_logit(latent))
+
+    def _end_logit(self, state: Tensor) -> Tensor:
+        return self.termination_head((state - self.state_mean) / self.state_std)[:, 0]
+
     def decode(self, latent: Tensor) -> Tensor:
         return latent
 
@@ -101,6 +118,11 @@ class StateDynamicsModel(WorldModel):
         reward_loss = errors[..., -1].mean()
         total = dynamics_loss + reward_loss
         parts = {"dynamics_loss": dynamics_loss.item(), "reward_loss": reward_loss.item()}
+        if self.termination_head is not None:  # from the real next state, as it is imagined
+            ended = batch["terminated"][:, 0].float()
+            end_loss = F.binary_cross_entropy_with_logits(self._end_logit(next_state), ended)
+            total = total + end_loss
+            parts["termination_loss"] = end_loss.item()
         if self.jacobian_penalty > 0:
             # Hutchinson estimate of ||J||_F^2: E_v ||v^T J||^2 with v ~ N(0, I).
             probe = torch.randn_like(out[..., :-1])
