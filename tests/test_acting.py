@@ -303,3 +303,33 @@ def test_rows_kept_after_episodes_end_keep_their_own_warm_start() -> None:
     planner.reset()  # cold, the same single iteration stays far from the optimum
     cold = planner.plan_batch(starts[[0, 2]], iterations=1)
     assert (cold[0].actions[0] - drift).abs().max() > 0.3
+
+
+def _two_members(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """Pushing past 0.5 pays 1 on the second half of the rows (one member of an ensemble,
+    as the mlp kind lays its members out in blocks) and costs 4 on the first."""
+    second = torch.arange(u.shape[0]) >= -(-u.shape[0] // 2)
+    pushed = u[:, 0] > 0.5
+    bonus = torch.where(second, 1.0, -4.0) * pushed
+    return bonus - (u**2).sum(-1)
+
+
+def test_particles_score_a_plan_by_what_the_members_agree_on() -> None:
+    """One particle a candidate: CEM's best is a push that only the optimistic member
+    rates. Two, one per member: the mean says pushing costs, and the plan stays near 0."""
+    model = KnownModel(1, _two_members)
+    chosen = {}
+    for particles in (1, 2):
+        torch.manual_seed(0)
+        cfg = PlanConfig(method="cem", horizon=1, iterations=3, samples=200, elites=20,
+                         policy_samples=0, discount=1.0, particles=particles)  # fmt: skip
+        scorer = TrajectoryScorer(model, 1.0, None, False, particles=particles)
+        plan = Planner(cfg, scorer, None, 1).plan(torch.zeros(1))
+        chosen[particles] = (float(plan.actions[0, 0]), plan.imagined_return)
+    assert chosen[1][0] > 0.5 and chosen[1][1] > 0.5, chosen
+    assert abs(chosen[2][0]) < 0.3 and chosen[2][1] == pytest.approx(0.0, abs=0.1), chosen
+
+
+def test_particles_with_policy_samples_is_a_config_error() -> None:
+    with pytest.raises(ValueError, match="plan.particles > 1 needs plan.policy_samples: 0"):
+        PlanConfig(particles=5, policy_samples=24)

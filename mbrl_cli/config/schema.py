@@ -253,6 +253,15 @@ class PlanConfig(Section):
         "the weights (TD-MPC2's choice), which commits to one mode where the elites split "
         "between two (push left or right) that the mean would average into neither.",
     )
+    particles: int = Field(
+        1,
+        ge=1,
+        le=32,
+        description="Rollouts of each candidate, its score their mean. An ensemble model "
+        "spreads the copies over its members (PETS' particles), so a plan scores well only "
+        "where the members agree, not where one of them errs in its favour. Costs as many "
+        "model rows; with 1, each candidate meets one member.",
+    )
     min_std: float = Field(0.05, gt=0.0, description="Floor of the sampling std per action.")
     max_std: float = Field(
         2.0, gt=0.0, description="Sampling std of the first iteration (and cap)."
@@ -269,6 +278,11 @@ class PlanConfig(Section):
         if self.elites > self.samples:
             raise ValueError(
                 f"plan.elites ({self.elites}) must not exceed plan.samples ({self.samples})"
+            )
+        if self.particles > 1 and self.policy_samples > 0:
+            raise ValueError(
+                "plan.particles > 1 needs plan.policy_samples: 0 (the prior's actions would "
+                "differ between the copies of a candidate)"
             )
         if self.min_std > self.max_std:
             raise ValueError(

@@ -45,14 +45,14 @@ class Plan:
 class TrajectoryScorer:
     """Imagined return of many action sequences from one latent, in batched model calls."""
 
-    def __init__(
-        self, model: WorldModel, discount: float, value: ValueFn | None, use_value: bool
-    ) -> None:
+    def __init__(self, model: WorldModel, discount: float, value: ValueFn | None,
+                 use_value: bool, particles: int = 1) -> None:  # fmt: skip
         if use_value and value is None:
             raise ValueError("use_value needs a model with a value or a critic")
         self.model = model
         self.discount = discount
         self.value = value if use_value else None
+        self.particles = particles
 
     def __call__(self, latent: Tensor, actions: Tensor, keep_latents: bool = False) -> Scored:
         """latent [D], actions [H, N, A] -> scores [N] (and latents [N, H+1, D])."""
@@ -64,8 +64,16 @@ class TrajectoryScorer:
         """latents [B, D], actions [H, B, N, A] -> scores [B, N]: the N sequences of each
         of B starts, all in one model call per horizon step."""
         horizon, batch, count = actions.shape[:3]
-        flat_actions = actions.reshape(horizon, batch * count, -1)
-        return self._rollout(latents, count, horizon, lambda t, z: flat_actions[t], keep_latents)
+        copies = self.particles
+        if copies > 1:  # particle-major rows: an ensemble's blocks of rows are its members
+            latents, actions = latents.repeat(copies, 1), actions.repeat(1, copies, 1, 1)
+        flat_actions = actions.reshape(horizon, copies * batch * count, -1)
+        scored = self._rollout(latents, count, horizon, lambda t, z: flat_actions[t], keep_latents)
+        if copies == 1:
+            return scored
+        kept = None if scored.latents is None else scored.latents[:batch]
+        return Scored(scored.total.view(copies, batch, count).mean(0),
+                      scored.rewards.view(copies, batch, count).mean(0), kept)  # fmt: skip
 
     def score_starts(self, latents: Tensor, actions: Tensor) -> Scored:
         """One sequence from each of M latents [M, D], actions [H, M, A] -> scores [M]:
@@ -80,6 +88,8 @@ class TrajectoryScorer:
         [H, B, N, A] ride along in the same calls: a rollout of 24 rows costs a CPU
         almost what one of 128 does. Returns the policy's sequences [H, B, count, A] and
         the scores [B, count + N], the policy's rows first."""
+        if self.particles > 1:
+            raise ValueError("the policy prior's rollouts take one particle (plan.particles=1)")
         batch = latents.shape[0]
         fixed = 0 if beside is None else beside.shape[2]
         actions: list[Tensor] = []
@@ -230,7 +240,7 @@ class Planner:
     def _score(self, search: _Search, latents: Tensor, fresh: Tensor, *, first: bool) -> None:
         """Scores this iteration's candidates. The prior's sequences stay the same through
         the iterations: drawn and scored once, by the first iteration's rollout."""
-        search.evaluations += fresh.shape[2] * self.cfg.horizon
+        search.evaluations += fresh.shape[2] * self.cfg.horizon * self.cfg.particles
         if self.prior is not None and first:
             prior, scored = self.scorer.score_policy(
                 latents, search.n_prior, self.cfg.horizon, self.prior, beside=fresh
@@ -299,7 +309,7 @@ class Planner:
         later, batched with other decisions; a record rolls the choice out for its path."""
         later = not choice.known and not self.score_chosen and not record
         if not choice.known or record:
-            search.evaluations += self.cfg.horizon  # spent on this decision, now or later
+            search.evaluations += self.cfg.horizon * self.cfg.particles  # now or later
         if later:
             choice.unscored = True
             return None

@@ -90,7 +90,7 @@ class PlanningPolicy:
             prior = model.policy_prior
         elif actor is not None:
             prior = lambda z: actor.agent.actor(z)[0]  # noqa: E731
-        scorer = TrajectoryScorer(model, cfg.discount, value, cfg.use_value)
+        scorer = TrajectoryScorer(model, cfg.discount, value, cfg.use_value, cfg.particles)
         # Decisions are not held up by scoring MPPI's chosen plan: `_score_pending` scores
         # them together before anyone reads the imagined returns (the model is the same).
         self.planner = Planner(cfg, scorer, prior, model.action_dim, score_chosen=False)
