@@ -1,4 +1,4 @@
-description: Pendulum-v1 with PETS - the pets method preset on the task (an mlp ensemble planned with CEM, no value); online loop of 1,000 real steps.
+description: Pendulum-v1 with PETS - the pets method preset on the task (an mlp ensemble planned with MPPI, no value); online loop of 1,000 real steps.
 extends: pets
 target_return: -200
 env:

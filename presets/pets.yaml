@@ -1,4 +1,4 @@
-description: PETS on any task (env.id=...) - an mlp ensemble planned with CEM over the sum of predicted rewards, no value; hindsight goals derived from the task.
+description: PETS on any task (env.id=...) - an mlp ensemble planned with MPPI over the sum of predicted rewards, no value; a termination head and hindsight goals derived from the task.
 pipeline: pets
 seed: 0
 env:
@@ -24,7 +24,9 @@ model:
     patience: 10
     episodic: auto         # a termination head when random episodes end early
 plan:
-  method: cem
+  method: mppi             # acts on the elites' weighted mean: CEM's best sequence reached
+                           # -6 on Reacher on no seed of 5, MPPI on seed 0 at 2,600 steps
+                           # with the same Pendulum steps (docs/history.md)
   horizon: 15
   use_value: false
   iterations: 3

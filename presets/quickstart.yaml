@@ -1,4 +1,4 @@
-description: Pendulum-v1 learned from 600 real steps with PETS (mlp ensemble + CEM); a few minutes on a laptop CPU.
+description: Pendulum-v1 learned from 600 real steps with PETS (mlp ensemble + MPPI); a few minutes on a laptop CPU.
 extends: pendulum-pets
 loop:
   env_steps: 600

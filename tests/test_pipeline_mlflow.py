@@ -50,7 +50,7 @@ def test_quickstart_parent_nested_params_metrics_tags(cli, client, tracking_uri)
 
     assert parent.data.params["env.id"] == "Pendulum-v1"
     assert parent.data.params["collect.seed_steps"] == "200"
-    assert parent.data.params["plan.method"] == "cem"
+    assert parent.data.params["plan.method"] == "mppi"
     tags = parent.data.tags
     for key in ("mbrl.config_hash", "mbrl.preset", "mbrl.version.torch", "mbrl.version.mujoco",
                 "mbrl.version.mlflow", "mbrl.version.gymnasium", "mbrl.version",

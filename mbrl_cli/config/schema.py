@@ -266,7 +266,7 @@ class PlanConfig(Section):
     max_std: float = Field(
         2.0, gt=0.0, description="Sampling std of the first iteration (and cap)."
     )
-    momentum: float = Field(0.0, ge=0.0, lt=1.0, description="CEM: keep this much of the old mean.")
+    momentum: float = Field(0.0, ge=0.0, lt=1.0, description="Keep this much of the old mean.")
     warm_start: bool = Field(True, description="Start from the previous step's plan, shifted.")
     discount: float = Field(
         0.99, gt=0.0, le=1.0, description="Discount of predicted rewards along a plan."
