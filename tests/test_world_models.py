@@ -281,6 +281,22 @@ def test_episodic_mlp_plans_away_from_an_end_its_rewards_do_not_show() -> None:
     assert not blind.has_continue and blind.termination_head is None
 
 
+def test_mlp_imagined_rewards_stay_within_the_rewards_it_saw() -> None:
+    """Far off its data an mlp extrapolates without limit; its rewards do not (0 and 1 on
+    the walled system). Checkpoints written without the bounds still load, unbounded."""
+    cfg = ModelConfig(kind="mlp", hidden=32, mlp={"ensemble": 2, "max_epochs": 5})
+    model = _fit(cfg, walled_spec(), walled_episodes(50)).model.eval()
+    far = torch.tensor([[-40.0], [25.0], [0.0]])
+    with torch.no_grad():
+        _, reward = model.imagine_step(far, torch.tensor([[1.0], [-1.0], [0.0]]))
+    assert ((reward >= 0.0) & (reward <= 1.0)).all(), reward
+    assert (float(model.reward_low), float(model.reward_high)) == (0.0, 1.0)
+    older = {k: v for k, v in model.state_dict().items() if not k.startswith("reward_")}
+    older |= {"reward_mean": model.reward_mean, "reward_std": model.reward_std}
+    model.load_state_dict(older)  # strict: an older checkpoint lacks the two bounds
+    assert torch.isinf(model.reward_high) and torch.isinf(model.reward_low)
+
+
 def test_tdmpc_q_learns_the_step_that_ends_an_episode() -> None:
     """A push through the wall ends the episode with reward 0, so its Q is 0; inside, Q
     is the discounted sum of 1s. Windows must lie inside episodes, so without padding a

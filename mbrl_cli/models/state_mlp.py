@@ -50,6 +50,14 @@ class StateDynamicsModel(WorldModel):
         for name, dim in (("state", self.state_dim), ("delta", self.state_dim), ("reward", 1)):
             self.register_buffer(f"{name}_mean", torch.zeros(dim))
             self.register_buffer(f"{name}_std", torch.ones(dim))
+        # Imagined rewards stay within the rewards the fit saw (hindsight goals give rewards
+        # the stored episodes need not hold, so those are left unbounded): an mlp that
+        # extrapolates -40 a step off its data taught Dreamer that a pole falling at once
+        # (reward 0 after the end) beats one that stays up (docs/history.md).
+        self.bounds_rewards = cfg.goal_relabel == 0
+        self.register_buffer("reward_low", torch.tensor(-torch.inf))
+        self.register_buffer("reward_high", torch.tensor(torch.inf))
+        self.register_load_state_dict_pre_hook(_unbounded_if_older)
 
     # -- normalization --------------------------------------------------------------
     def prepare_fit(self, episodes: Episodes) -> None:
@@ -63,6 +71,9 @@ class StateDynamicsModel(WorldModel):
         for name, values in (("state", states), ("delta", nexts - states), ("reward", rewards)):
             getattr(self, f"{name}_mean").copy_(values.mean(0))
             getattr(self, f"{name}_std").copy_(values.std(0).clamp_min(1e-4))
+        if self.bounds_rewards:
+            self.reward_low.copy_(rewards.min())
+            self.reward_high.copy_(rewards.max())
 
     def _inputs(self, state: Tensor, action: Tensor) -> Tensor:
         return torch.cat([(state - self.state_mean) / self.state_std, action], dim=-1)
@@ -87,7 +98,7 @@ class StateDynamicsModel(WorldModel):
         out = self._members_forward(self._inputs(latent, action))
         next_state = latent + out[:, :-1] * self.delta_std + self.delta_mean
         reward = out[:, -1] * self.reward_std[0] + self.reward_mean[0]
-        return next_state, reward
+        return next_state, reward.clamp(self.reward_low, self.reward_high)
 
     def continue_prob(self, latent: Tensor) -> Tensor:
         if self.termination_head is None:
@@ -154,3 +165,9 @@ class StateDynamicsModel(WorldModel):
         norms = torch.linalg.matrix_norm(jac, ord=2)
         self.train(was_training)
         return float(norms.mean())
+
+
+def _unbounded_if_older(module, state_dict, prefix, *args) -> None:
+    """Checkpoints written before the reward bounds were kept load without bounds."""
+    for name, value in (("reward_low", -torch.inf), ("reward_high", torch.inf)):
+        state_dict.setdefault(prefix + name, torch.tensor(value))
