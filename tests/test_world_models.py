@@ -273,7 +273,8 @@ def test_episodic_mlp_plans_away_from_an_end_its_rewards_do_not_show() -> None:
     torch.manual_seed(0)
     for x, inward in ((0.9, -1.0), (-0.9, 1.0)):
         plan = Planner(plan_cfg, scorer, None, 1).plan(torch.tensor([x]))
-        outward = scorer(torch.tensor([x]), torch.full((3, 1, 1), -inward)).total
+        with torch.no_grad():
+            outward = scorer(torch.tensor([x]), torch.full((3, 1, 1), -inward)).total
         # one step out ends it (the first 1 counted, little after); inside, ~1 per step
         assert float(plan.actions[0, 0]) * inward > 0, (x, plan.actions)
         assert plan.imagined_return > 2.5 and float(outward) < 1.5, (x, plan, outward)
