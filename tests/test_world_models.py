@@ -41,6 +41,15 @@ def _errors(checkpoint, episodes, horizon: int, seed: int = 1) -> np.ndarray:
     return errors
 
 
+def _alive_after_pushes(model) -> np.ndarray:
+    """Continue probabilities of six walled-system steps: two through a wall, four inside."""
+    xs = torch.tensor([[-1.0], [1.0], [0.0], [0.0], [0.5], [-0.5]])
+    push = torch.tensor([[-1.0], [1.0], [1.0], [-1.0], [-1.0], [1.0]])  # out, out, then in
+    with torch.no_grad():
+        z, _ = model.imagine_step(model.initial_latent(xs), push)
+        return model.continue_prob(z).numpy()
+
+
 @pytest.fixture(scope="module")
 def pendulum_data():
     cfg = EnvConfig(id="Pendulum-v1")
@@ -226,11 +235,7 @@ def test_rssm_learns_falls_from_episodes_shorter_than_its_window() -> None:
     cfg = ModelConfig(kind="rssm", hidden=64, batch_size=16, updates=300,
                       rssm={"deter": 64, "stoch": 8, "classes": 8, "seq_len": 32})  # fmt: skip
     model = _fit(cfg, walled_spec(), walled_episodes(200)).model.eval()
-    xs = torch.tensor([[-1.0], [1.0], [0.0], [0.0], [0.5], [-0.5]])
-    push = torch.tensor([[-1.0], [1.0], [1.0], [-1.0], [-1.0], [1.0]])  # out, out, then in
-    with torch.no_grad():
-        z, _ = model.imagine_step(model.initial_latent(xs), push)
-        alive = model.continue_prob(z).numpy()
+    alive = _alive_after_pushes(model)
     # Unpadded, this fit reads 0.997-0.998 for all six: it never saw most falls.
     assert alive[:2].mean() < 0.85 and (alive[2:] > 0.98).all(), alive
 
@@ -240,11 +245,7 @@ def test_episodic_tdmpc_learns_where_a_known_system_ends() -> None:
     cfg = ModelConfig(kind="tdmpc", hidden=64, latent_dim=16, updates=600, tdmpc={"episodic": True})
     checkpoint = _fit(cfg, walled_spec(), walled_episodes(200))
     model = checkpoint.model.eval()
-    xs = torch.tensor([[-1.0], [1.0], [0.0], [0.0], [0.5], [-0.5]])
-    push = torch.tensor([[-1.0], [1.0], [1.0], [-1.0], [-1.0], [1.0]])  # out, out, then in
-    with torch.no_grad():
-        z, _ = model.imagine_step(model.initial_latent(xs), push)
-        alive = model.continue_prob(z).numpy()
+    alive = _alive_after_pushes(model)
     assert (alive[:2] < 0.2).all() and (alive[2:] > 0.9).all(), alive
     assert not ModelCheckpoint.fresh(
         ModelConfig(kind="tdmpc"), walled_spec(), CPU
@@ -261,11 +262,7 @@ def test_episodic_mlp_plans_away_from_an_end_its_rewards_do_not_show() -> None:
     cfg = ModelConfig(kind="mlp", hidden=64, mlp={"ensemble": 2, "max_epochs": 30,
                                                   "episodic": True})  # fmt: skip
     model = _fit(cfg, walled_spec(), episodes).model.eval()
-    xs = torch.tensor([[-1.0], [1.0], [0.0], [0.0], [0.5], [-0.5]])
-    push = torch.tensor([[-1.0], [1.0], [1.0], [-1.0], [-1.0], [1.0]])  # out, out, then in
-    with torch.no_grad():
-        z, _ = model.imagine_step(model.initial_latent(xs), push)
-        alive = model.continue_prob(z).numpy()
+    alive = _alive_after_pushes(model)
     assert (alive[:2] < 0.2).all() and (alive[2:] > 0.9).all(), alive
     plan_cfg = PlanConfig(method="cem", horizon=3, iterations=3, samples=200, elites=20,
                           policy_samples=0, discount=1.0)  # fmt: skip
