@@ -49,6 +49,11 @@ def _minutes(seconds: float) -> str:
     return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
 
 
+def _median_wall(runs: list[dict]) -> str:
+    walls = [r["wall_s"] for r in runs if "wall_s" in r]
+    return _minutes(statistics.median(walls)) if walls else "-"
+
+
 def _cpu(name: str) -> str:
     """`Intel(R) Xeon(R) Processor` as `Intel Xeon`: the marks say nothing about speed."""
     return " ".join(w for w in name.replace("(R)", "").split() if w != "Processor")
@@ -94,7 +99,6 @@ def row(result: dict) -> list[str]:
     machine = result.get("machine", {})
     threads = "1 thread per seed, 2 at a time" if result.get("jobs", 1) > 1 else "seeds in turn"
     plan = [r["plan_ms_per_action"] for r in runs if r.get("plan_ms_per_action")]
-    walls = [r["wall_s"] for r in runs if "wall_s" in r]
     target = result["target"]
     return [
         f"`{result['preset']}`",
@@ -104,7 +108,7 @@ def row(result: dict) -> list[str]:
         f"**{_steps(result['median_steps_to_target'])}**",
         _sac(result),
         ", ".join("-" if r.get("final") is None else f"{r['final']:.1f}" for r in runs),
-        f"{_minutes(statistics.median(walls))} (median)" if walls else "-",
+        "-" if (wall := _median_wall(runs)) == "-" else f"{wall} (median)",
         _split(runs),
         f"{statistics.median(plan):.0f}" if plan else "-",
         _machine_line(machine, threads),
@@ -126,10 +130,8 @@ def _cpus(machine: dict | list[dict]) -> str:
 
 def summary_row(result: dict) -> list[str]:
     """The README's row: the detailed row less per-seed finals, split, latency and commit."""
-    full = row(result)
-    walls = [r["wall_s"] for r in result["runs"] if "wall_s" in r]
-    wall = _minutes(statistics.median(walls)) if walls else "-"
-    return [*full[:6], _held(result), wall, _cpus(result.get("machine", {}))]
+    wall = _median_wall(result["runs"])
+    return [*row(result)[:6], _held(result), wall, _cpus(result.get("machine", {}))]
 
 
 def _markdown(columns: tuple[str, ...], rows: list[list[str]]) -> str:
@@ -231,7 +233,8 @@ def main() -> None:
     if stale:
         sys.exit(1)
     if args.write is None and args.check is None:
-        print(summary_table(load()) + "\n\n" + table(load()) + "\n\n" + speed_table())
+        results = load()
+        print(summary_table(results) + "\n\n" + table(results) + "\n\n" + speed_table())
 
 
 if __name__ == "__main__":

@@ -75,8 +75,11 @@ class StateDynamicsModel(WorldModel):
             self.reward_low.copy_(rewards.min())
             self.reward_high.copy_(rewards.max())
 
+    def _normalized(self, state: Tensor) -> Tensor:
+        return (state - self.state_mean) / self.state_std
+
     def _inputs(self, state: Tensor, action: Tensor) -> Tensor:
-        return torch.cat([(state - self.state_mean) / self.state_std, action], dim=-1)
+        return torch.cat([self._normalized(state), action], dim=-1)
 
     def _members_forward(self, inputs: Tensor) -> Tensor:
         """inputs [B, in] -> [B, out], particle i fixed to member i // ceil(B / E) (the
@@ -106,7 +109,7 @@ class StateDynamicsModel(WorldModel):
         return torch.sigmoid(-self._end_logit(latent))
 
     def _end_logit(self, state: Tensor) -> Tensor:
-        return self.termination_head((state - self.state_mean) / self.state_std)[:, 0]
+        return self.termination_head(self._normalized(state))[:, 0]
 
     def decode(self, latent: Tensor) -> Tensor:
         return latent

@@ -240,7 +240,7 @@ class Planner:
     def _score(self, search: _Search, latents: Tensor, fresh: Tensor, *, first: bool) -> None:
         """Scores this iteration's candidates. The prior's sequences stay the same through
         the iterations: drawn and scored once, by the first iteration's rollout."""
-        search.evaluations += fresh.shape[2] * self.cfg.horizon * self.cfg.particles
+        search.evaluations += fresh.shape[2] * self.cfg.horizon * self.scorer.particles
         if self.prior is not None and first:
             prior, scored = self.scorer.score_policy(
                 latents, search.n_prior, self.cfg.horizon, self.prior, beside=fresh
@@ -309,7 +309,7 @@ class Planner:
         later, batched with other decisions; a record rolls the choice out for its path."""
         later = not choice.known and not self.score_chosen and not record
         if not choice.known or record:
-            search.evaluations += self.cfg.horizon * self.cfg.particles  # now or later
+            search.evaluations += self.cfg.horizon * self.scorer.particles  # now or later
         if later:
             choice.unscored = True
             return None
