@@ -5,7 +5,9 @@ are lambda-returns bootstrapped by the slow critic (or, with the value off, trun
 reward sums: the myopic agent). The actor maximizes the normalized targets by
 backpropagating through the model's dynamics (continuous actions), plus an entropy
 bonus; the critic regresses the targets and is tracked by a slow copy. The world model
-itself is never updated here.
+itself is never updated here. The actor's gradient is clipped tightly
+(`actor.actor_grad_clip`): through an unstable task's dynamics, a rare rollout's gradient
+is hundreds of times the usual, and one Adam step on it can undo a balancing policy.
 """
 
 from __future__ import annotations
@@ -102,7 +104,7 @@ class ActorCritic:
         self._check_finite("actor", actor_loss)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
+        actor_grad = torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.actor_grad_clip)
         self.actor_opt.step()
 
         critic_inputs = imagined.latents[:-1].detach()
@@ -128,6 +130,7 @@ class ActorCritic:
             "actor/actor_loss": actor_loss.detach(),
             "actor/critic_loss": critic_loss.detach(),
             "actor/entropy": entropy.detach().mean(),
+            "actor/actor_grad_norm": actor_grad.detach(),  # before clipping
             "actor/return_scale": scale.detach(),
         }
 

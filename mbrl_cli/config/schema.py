@@ -313,7 +313,15 @@ class ActorConfig(Section):
         description="The critic regresses symlog(return) (DreamerV3), so large returns train "
         "as gently as small ones.",
     )
-    grad_clip: float = Field(100.0, gt=0.0, description="Max gradient norm of actor and critic.")
+    grad_clip: float = Field(100.0, gt=0.0, description="Max gradient norm of the critic's update.")
+    actor_grad_clip: float = Field(
+        1.0,
+        gt=0.0,
+        description="Max gradient norm of the actor's update. Its gradient runs back through "
+        "the model over the horizon, and on an unstable task (a pole) a rare rollout's is "
+        "100-1000x the usual ~0.3: one such step threw a balancing actor to full push "
+        "(docs/history.md).",
+    )
 
 
 class LoopConfig(Section):
