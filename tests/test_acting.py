@@ -242,6 +242,32 @@ def test_actor_critic_improves_its_imagined_return() -> None:
     assert after > before + 0.5 * abs(before)
 
 
+class UnstableModel(KnownModel):
+    """x' = 1.5 x + 0.3 u: a pole's shape, where a gradient through 15 steps grows 1.5^15."""
+
+    def imagine_step(self, latent, action):
+        nxt = 1.5 * latent + 0.3 * action
+        return nxt, -(nxt[:, 0] ** 2)
+
+
+def test_an_exploding_rollout_moves_the_actor_by_a_clipped_step_and_the_critic_by_its_own() -> None:
+    """One start far from balance makes the actor's gradient thousands of times its usual
+    size; the actor steps on it clipped to actor.actor_grad_clip, the critic to grad_clip."""
+    torch.manual_seed(0)
+    agent = ActorCritic(ActorConfig(horizon=15, hidden=32), 1, 1, torch.device("cpu"))
+    starts = torch.cat([torch.linspace(-0.05, 0.05, 63)[:, None], torch.full((1, 1), 3.0)])
+    figures = agent.update(UnstableModel(1, None), starts)
+
+    def grad_norm(net: torch.nn.Module) -> float:
+        return float(
+            torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in net.parameters()]))
+        )
+
+    assert float(figures["actor/actor_grad_norm"]) > 100 * agent.cfg.actor_grad_clip
+    assert grad_norm(agent.actor) == pytest.approx(agent.cfg.actor_grad_clip, rel=1e-4)
+    assert grad_norm(agent.critic) == pytest.approx(agent.cfg.grad_clip, rel=1e-4)
+
+
 def test_symlog_critic_learns_a_value_of_100_in_reward_units() -> None:
     """Reward 10 forever at discount 0.9: V = 100. Regressing symlog(return), the critic
     (read back in reward units, as planners read it) gets there in 400 updates; regressing
