@@ -8,11 +8,13 @@ import torch
 
 from mbrl_cli.actor_critic.dreamer import ActorCritic
 from mbrl_cli.actor_critic.returns import lambda_returns, truncated_returns
-from mbrl_cli.config.schema import ActorConfig, PlanConfig
+from mbrl_cli.config.schema import ActorConfig, ModelConfig, PlanConfig
+from mbrl_cli.data import Episodes
+from mbrl_cli.models import build_model
 from mbrl_cli.planning import Planner, TrajectoryScorer
 from mbrl_cli.policies import latent as latent_policies
 from mbrl_cli.policies.latent import PlanningPolicy
-from tests.systems import KnownModel
+from tests.systems import KnownModel, linear_episodes, linear_spec
 
 GOAL = torch.tensor([0.3, -0.2])
 
@@ -266,6 +268,74 @@ def test_an_exploding_rollout_moves_the_actor_by_a_clipped_step_and_the_critic_b
     assert float(figures["actor/actor_grad_norm"]) > 100 * agent.cfg.actor_grad_clip
     assert grad_norm(agent.actor) == pytest.approx(agent.cfg.actor_grad_clip, rel=1e-4)
     assert grad_norm(agent.critic) == pytest.approx(agent.cfg.grad_clip, rel=1e-4)
+
+
+def _in_units(episodes: Episodes, scale: np.ndarray) -> Episodes:
+    scaled = Episodes()
+    for episode in episodes:
+        scaled.add(
+            {**episode, "observations": (episode["observations"] * scale).astype(np.float32)}
+        )
+    return scaled
+
+
+def test_an_actor_on_a_state_model_acts_alike_whatever_the_units_of_the_state() -> None:
+    """Reacher's velocities are 60x its goal offsets: an actor reading raw states hears
+    the velocities only. On the mlp model's standardized state, a task observed in other
+    units (x1000 one feature, x0.001 the other) gets the same actions and values."""
+    scale = np.array([1000.0, 0.001], dtype=np.float32)
+    episodes = linear_episodes(8, 30)
+    outputs = []
+    for data, units in ((episodes, np.ones(2, np.float32)), (_in_units(episodes, scale), scale)):
+        model = build_model(ModelConfig(kind="mlp", hidden=16, layers=1), linear_spec())
+        model.prepare_fit(data)
+        torch.manual_seed(0)
+        agent = ActorCritic(ActorConfig(hidden=32), 2, 1, torch.device("cpu"))
+        states = torch.as_tensor(np.concatenate([e["observations"] for e in episodes]) * units)
+        with torch.no_grad():
+            outputs.append((agent.act(model, states, sample=False)[0], agent.value(model, states)))
+    torch.testing.assert_close(outputs[0], outputs[1], atol=1e-4, rtol=1e-4)
+    assert outputs[0][0].std() > 0.01  # the actions do depend on the state
+
+
+def test_an_actor_saved_before_head_inputs_still_reads_raw_latents() -> None:
+    model = build_model(ModelConfig(kind="mlp", hidden=16, layers=1), linear_spec())
+    model.prepare_fit(_in_units(linear_episodes(4, 30), np.array([50.0, 0.02], np.float32)))
+    agent = ActorCritic(ActorConfig(hidden=32), 2, 1, torch.device("cpu"))
+    old = agent.state_dict()
+    del old["reads_head_inputs"]
+    restored = ActorCritic(ActorConfig(hidden=32), 2, 1, torch.device("cpu"))
+    restored.load_state_dict(old)
+    states = torch.tensor([[20.0, 0.01], [-30.0, -0.02]])
+    with torch.no_grad():
+        raw = agent.actor(states, sample=False)[0]
+        torch.testing.assert_close(restored.act(model, states, sample=False)[0], raw)
+        assert not torch.allclose(agent.act(model, states, sample=False)[0], raw)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.3])
+def test_an_actor_collects_with_its_exploration_noise_and_is_evaluated_without(
+    noise: float,
+) -> None:
+    """An actor's own std shrinks within a few fits (here: at its floor, ~0.007), so
+    collecting it adds collect.exploration_noise; evaluated, it acts on its mean."""
+    from mbrl_cli.actor_critic.checkpoint import ActorCheckpoint
+    from mbrl_cli.models.checkpoint import ModelCheckpoint
+    from mbrl_cli.policies.latent import ActorPolicy
+
+    torch.manual_seed(0)
+    world = ModelCheckpoint.fresh(ModelConfig(kind="mlp", hidden=16), linear_spec(), "cpu")
+    actor = ActorCheckpoint.fresh(ActorConfig(hidden=32), world, torch.device("cpu"))
+    with torch.no_grad():
+        head = actor.agent.actor.net[-1]
+        head.weight.zero_()
+        head.bias.copy_(torch.tensor([0.0, -100.0]))  # mean action 0, least std
+    policy = ActorPolicy(actor, np.random.default_rng(0), exploration_noise=noise)
+    obs = np.random.default_rng(1).normal(size=(4000, 2)).astype(np.float32)
+    policy.reset()
+    assert np.array_equal(policy.act_batch(obs, explore=False), np.zeros((4000, 1)))
+    spread = float(policy.act_batch(obs, explore=True).std())
+    assert spread == pytest.approx(max(noise, 0.0067), rel=0.05), spread
 
 
 def test_symlog_critic_learns_a_value_of_100_in_reward_units() -> None:

@@ -8,6 +8,8 @@ bonus; the critic regresses the targets and is tracked by a slow copy. The world
 itself is never updated here. The actor's gradient is clipped tightly
 (`actor.actor_grad_clip`): through an unstable task's dynamics, a rare rollout's gradient
 is hundreds of times the usual, and one Adam step on it can undo a balancing policy.
+Actor and critic read the model's `head_inputs`, not the raw latent: on a raw state, the
+features a goal-reaching policy needs can be 60x smaller than the velocities beside them.
 """
 
 from __future__ import annotations
@@ -60,12 +62,27 @@ class ActorCritic:
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
         self.scale = PercentileScale()
         self.updates = 0
+        # Checkpoints from before head inputs existed were trained on raw latents.
+        self.reads_head_inputs = True
+
+    def _inputs(self, model: WorldModel, latent: Tensor) -> Tensor:
+        return model.head_inputs(latent) if self.reads_head_inputs else latent
+
+    def act(
+        self, model: WorldModel, latent: Tensor, *, sample: bool = True
+    ) -> tuple[Tensor, Tensor]:
+        """Actions in [-1, 1] for latents of `model`, and their log-probabilities."""
+        return self.actor(self._inputs(model, latent), sample=sample)
+
+    def value(self, model: WorldModel, latent: Tensor) -> Tensor:
+        """The critic's value of latents of `model`, in reward units."""
+        return self.critic(self._inputs(model, latent))
 
     def imagine(self, model: WorldModel, start: Tensor) -> Imagined:
         latents, rewards, continues, log_probs = [start], [], [], []
         z = start
         for _ in range(self.cfg.horizon):
-            action, log_prob = self.actor(z)
+            action, log_prob = self.act(model, z)
             z, reward = model.imagine_step(z, action)
             latents.append(z)
             rewards.append(reward)
@@ -92,7 +109,7 @@ class ActorCritic:
         cfg = self.cfg
         with frozen(model):
             imagined = self.imagine(model, start.detach())
-            values = self.slow_critic(imagined.latents)  # [H+1, B], gradient-free
+            values = self.slow_critic(self._inputs(model, imagined.latents))  # [H+1, B]
             returns = self.targets(imagined, values)
             # Weight each step by the probability the episode is still going.
             weights = torch.cumprod(
@@ -107,8 +124,7 @@ class ActorCritic:
         actor_grad = torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.actor_grad_clip)
         self.actor_opt.step()
 
-        critic_inputs = imagined.latents[:-1].detach()
-        predicted = self.critic.raw(critic_inputs)
+        predicted = self.critic.raw(self._inputs(model, imagined.latents[:-1].detach()))
         target, slow = returns.detach(), values[:-1].detach()
         if cfg.critic_symlog:  # regress in the space the critic predicts in
             target, slow = symlog(target), symlog(slow)
@@ -151,6 +167,7 @@ class ActorCritic:
             "critic_opt": self.critic_opt.state_dict(),
             "return_range": self.scale.range.detach().cpu(),
             "updates": self.updates,
+            "reads_head_inputs": self.reads_head_inputs,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -161,3 +178,4 @@ class ActorCritic:
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.scale.range = state["return_range"]
         self.updates = int(state["updates"])
+        self.reads_head_inputs = bool(state.get("reads_head_inputs", False))

@@ -53,7 +53,11 @@ class CollectConfig(Section):
     )
     policy: Literal["random", "planner", "actor"] = Field("random", description="Behaviour policy.")
     exploration_noise: float = Field(
-        0.3, ge=0.0, le=2.0, description="Std of Gaussian action noise for learned policies."
+        0.3,
+        ge=0.0,
+        le=2.0,
+        description="Std of Gaussian action noise added to a learned policy's actions (a "
+        "planner's or an actor's) while it collects.",
     )
 
 

@@ -1,7 +1,7 @@
 """The one world-model interface that `dream`, `train-actor` and `plan` consume.
 
 Every kind keeps its belief about the world in a flat latent tensor of shape
-[batch, latent_dim]: the normalized state for `mlp`, the SimNorm code for `tdmpc`, the
+[batch, latent_dim]: the state itself for `mlp`, the SimNorm code for `tdmpc`, the
 deterministic GRU state concatenated with the stochastic state for `rssm`. Acting code
 only ever calls the methods below, so a planner runs on an RSSM and an actor trains in
 a TD-MPC latent space without knowing which kind it holds.
@@ -84,6 +84,12 @@ class WorldModel(nn.Module, ABC):
         """Mean spectral norm of d(prediction)/d(obs, action): how jagged the model is
         (`has_jacobian_norm`)."""
         raise TypeError(f"the {self.kind} world model does not measure its smoothness")
+
+    def head_inputs(self, latent: Tensor) -> Tensor:
+        """What an actor or critic on this model reads of a latent: the latent itself
+        where its entries share a scale (SimNorm codes, RSSM states), else a rescaled
+        view (a raw state's velocities are 60x its goal offsets on Reacher)."""
+        return latent
 
     def target_features(self, obs: Tensor) -> Tensor:
         """What open-loop predictions are compared with, for kinds without a decoder."""

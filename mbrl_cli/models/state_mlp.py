@@ -114,6 +114,10 @@ class StateDynamicsModel(WorldModel):
     def decode(self, latent: Tensor) -> Tensor:
         return latent
 
+    def head_inputs(self, latent: Tensor) -> Tensor:
+        """The state standardized by the fit's statistics, as the dynamics net reads it."""
+        return self._normalized(latent)
+
     def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         state, next_state = batch["obs"][:, 0], batch["obs"][:, 1]
         inputs = self._inputs(state, batch["actions"][:, 0])

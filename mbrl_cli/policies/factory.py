@@ -54,7 +54,7 @@ def make_policy(
         actor = artifacts.get("actor")
         if actor is None:
             raise UserError(f"{stage}: the actor policy needs an actor (--actor)")
-        return ActorPolicy(actor)
+        return ActorPolicy(actor, rng, noise)
     raise UserError(f"{stage}.policy: unknown policy '{name}'")
 
 

@@ -85,11 +85,11 @@ class PlanningPolicy:
         if model.has_value:
             value = model.value
         elif actor is not None:
-            value = actor.agent.critic
+            value = lambda z: actor.agent.value(model, z)  # noqa: E731
         if model.has_policy_prior:
             prior = model.policy_prior
         elif actor is not None:
-            prior = lambda z: actor.agent.actor(z)[0]  # noqa: E731
+            prior = lambda z: actor.agent.act(model, z)[0]  # noqa: E731
         scorer = TrajectoryScorer(model, cfg.discount, value, cfg.use_value, cfg.particles)
         # Decisions are not held up by scoring MPPI's chosen plan: `_score_pending` scores
         # them together before anyone reads the imagined returns (the model is the same).
@@ -188,11 +188,20 @@ class PlanningPolicy:
 
 
 class ActorPolicy:
-    """Runs the actor trained in imagination: one network pass per step."""
+    """Runs the actor trained in imagination: one network pass per step. Collecting, it
+    adds `exploration_noise` to its samples: its own std shrinks within a few fits, and a
+    model that never sees other actions at the states the actor visits cannot tell it
+    that moving would pay (docs/history.md)."""
 
-    def __init__(self, checkpoint: ActorCheckpoint) -> None:
+    def __init__(
+        self,
+        checkpoint: ActorCheckpoint,
+        rng: np.random.Generator | None = None,
+        exploration_noise: float = 0.0,
+    ) -> None:
         self.checkpoint = checkpoint
         self.tracker = LatentTracker(checkpoint.world.model)
+        self.noise = _ExplorationNoise(exploration_noise, rng or np.random.default_rng(0))
 
     def reset(self) -> None:
         self.tracker.model.eval()
@@ -205,8 +214,8 @@ class ActorPolicy:
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, *, explore: bool) -> np.ndarray:
         latents = self.tracker.see_batch(obs)
-        actions, _ = self.checkpoint.agent.actor(latents, sample=explore)
-        actions_np = actions.cpu().numpy().astype(np.float32)
+        actions, _ = self.checkpoint.agent.act(self.tracker.model, latents, sample=explore)
+        actions_np = self.noise(actions.cpu().numpy(), explore)
         self.tracker.acted(actions_np)
         return actions_np
 

@@ -83,8 +83,8 @@ def random_actions(rng: np.random.Generator, action_dim: int) -> ActionFn:
     return act
 
 
-def actor_actions(actor: Any) -> ActionFn:
-    return lambda latent, t: actor.agent.actor(latent, sample=True)[0]
+def actor_actions(actor: Any, model: WorldModel) -> ActionFn:
+    return lambda latent, t: actor.agent.act(model, latent, sample=True)[0]
 
 
 def imagine_dataset(model: WorldModel, start_obs: Tensor, horizon: int, act: ActionFn) -> Episodes:
@@ -185,7 +185,7 @@ def dream(ctx: StageContext) -> None:
         if cfg.imagined_episodes:
             first = starts.sample(cfg.imagined_episodes, ctx.state.rng)["obs"][:, 0]
             if cfg.policy == "actor":
-                act = actor_actions(ctx.state.artifacts["actor"])
+                act = actor_actions(ctx.state.artifacts["actor"], model)
             else:
                 act = random_actions(ctx.state.rng, model.action_dim)
             ctx.produce("imagined", imagine_dataset(model, first, horizon, act))
