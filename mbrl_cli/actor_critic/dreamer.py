@@ -109,7 +109,8 @@ class ActorCritic:
         cfg = self.cfg
         with frozen(model):
             imagined = self.imagine(model, start.detach())
-            values = self.slow_critic(self._inputs(model, imagined.latents))  # [H+1, B]
+            heads = self._inputs(model, imagined.latents)  # what both critics read
+            values = self.slow_critic(heads)  # [H+1, B]
             returns = self.targets(imagined, values)
             # Weight each step by the probability the episode is still going.
             weights = torch.cumprod(
@@ -124,7 +125,7 @@ class ActorCritic:
         actor_grad = torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.actor_grad_clip)
         self.actor_opt.step()
 
-        predicted = self.critic.raw(self._inputs(model, imagined.latents[:-1].detach()))
+        predicted = self.critic.raw(heads[:-1].detach())
         target, slow = returns.detach(), values[:-1].detach()
         if cfg.critic_symlog:  # regress in the space the critic predicts in
             target, slow = symlog(target), symlog(slow)

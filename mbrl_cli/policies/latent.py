@@ -196,12 +196,12 @@ class ActorPolicy:
     def __init__(
         self,
         checkpoint: ActorCheckpoint,
-        rng: np.random.Generator | None = None,
+        rng: np.random.Generator,
         exploration_noise: float = 0.0,
     ) -> None:
         self.checkpoint = checkpoint
         self.tracker = LatentTracker(checkpoint.world.model)
-        self.noise = _ExplorationNoise(exploration_noise, rng or np.random.default_rng(0))
+        self.noise = _ExplorationNoise(exploration_noise, rng)
 
     def reset(self) -> None:
         self.tracker.model.eval()
