@@ -215,17 +215,19 @@ def run_sac(env_id: str, seed: int, total_steps: int, target: float, success: bo
     import gymnasium as gym
     import numpy as np
     from stable_baselines3 import SAC
+    from stable_baselines3.common.logger import Logger
 
-    if env_id not in gym.registry:
-        import gymnasium_robotics
+    from mbrl_cli.envs.factory import registered_id
 
-        gym.register_envs(gymnasium_robotics)
+    env_id = registered_id(env_id)  # registers gymnasium-robotics' or dm_control's (shimmy)
     started = time.perf_counter()
     env = gym.make(env_id)
     policy = (
         "MultiInputPolicy" if isinstance(env.observation_space, gym.spaces.Dict) else "MlpPolicy"
     )
     agent = SAC(policy, env, seed=seed, verbose=0)
+    # SB3's default logger makes an empty /tmp/SB3-<time> folder at every learn() call.
+    agent.set_logger(Logger(folder=None, output_formats=[]))
     eval_env = gym.make(env_id)
     history = []
     for step in range(1000, total_steps + 1, 1000):
