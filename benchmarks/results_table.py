@@ -111,8 +111,14 @@ def row(result: dict) -> list[str]:
         "-" if (wall := _median_wall(runs)) == "-" else f"{wall} (median)",
         _split(runs),
         f"{statistics.median(plan):.0f}" if plan else "-",
-        _machine_line(machine, threads),
+        _machine_line(machine, threads) + _with(result.get("overrides")),
     ]
+
+
+def _with(overrides: list[str] | None) -> str:
+    """Keys a suite set beside the method preset (a value it measured before the preset
+    took it on): the commit alone would name another configuration."""
+    return f"; with {' '.join(f'`{o}`' for o in overrides)}" if overrides else ""
 
 
 def _held(result: dict) -> str:

@@ -178,6 +178,7 @@ def main() -> None:
             "median_steps_to_target": _median_steps(reached),
             "runs": runs,
             "jobs": args.jobs,
+            "overrides": args.override,  # beside the method preset, for every run
             "machine": machines(runs),
         }
         if args.vs_sac:
