@@ -28,7 +28,7 @@ plan:
                            # -6 on Reacher on no seed of 5, MPPI on seed 0 at 2,600 steps
                            # with the same Pendulum steps (docs/history.md)
   horizon: 30              # 1.2 s at the 0.04 s control period: cartpole-swingup reached 800
-                           # at 6,200-10,200 steps on seeds 0-3 and ended near 870, never with
+                           # at 6,200-10,200 steps on seeds 0-4 and ended near 870, never with
                            # 15 (531 at best); Reacher's median 2,000 against 1,400 with 15
                            # (docs/history.md)
   use_value: false
