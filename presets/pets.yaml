@@ -37,7 +37,10 @@ plan:
   elites: 20
   policy_samples: 0
   momentum: 0.1
-  discount: 1.0            # no value past the horizon: plans sum their predicted rewards
+  discount: 1.0            # no value past the horizon: plans sum their predicted rewards;
+                           # auto (TD-MPC2's rule: 0.95 on Reacher, 0.98 on cartpole) took
+                           # Reacher's median to 1,400 but cartpole seed 0 read 769.8 at
+                           # 12,200, where it reached 800 at 6,200 (docs/history.md)
 evaluate:
   policy: planner
   episodes: 5

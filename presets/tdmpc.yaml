@@ -19,8 +19,11 @@ model:
   latent_dim: 64
   lr: 0.0003
   batch_size: 256
-  updates: 200             # per loop pass: one update per real step (TD-MPC2's); on Pendulum two
-                           # per step reached -200 no sooner (benchmarks/measurements/)
+  updates: 200             # per loop pass of 200 raw steps: one per raw step, which is TD-MPC2's
+                           # one per agent step where the action repeat is 1; on Pendulum two
+                           # per step reached -200 no sooner (benchmarks/measurements/). On
+                           # cartpole-swingup (repeat 4) one per agent step (50) read 157.8 at
+                           # 6,200 against 218.2 with 200 (docs/history.md)
   discount: auto           # TD-MPC2's rule from the episode length
   goal_relabel: auto       # goal tasks: HER's future goals
   tdmpc:
