@@ -10,7 +10,7 @@ import torch
 
 from mbrl_cli.config.schema import EnvConfig, ModelConfig, PlanConfig
 from mbrl_cli.data import Episodes
-from mbrl_cli.data.sequences import SequenceSampler
+from mbrl_cli.data.sequences import SequenceSampler, observed_returns
 from mbrl_cli.envs import describe_env, make_env
 from mbrl_cli.errors import UserError
 from mbrl_cli.models.checkpoint import ModelCheckpoint
@@ -19,6 +19,7 @@ from mbrl_cli.planning import Planner, TrajectoryScorer
 from mbrl_cli.policies import RandomPolicy
 from mbrl_cli.policies.rollout import collect_steps
 from mbrl_cli.stages.dream import open_loop_errors
+from mbrl_cli.stages.fit_model import value_calibration
 from tests.conftest import TINY
 from tests.systems import linear_episodes, linear_spec, walled_episodes, walled_spec
 
@@ -351,6 +352,43 @@ def test_tdmpc_return_floor_carries_an_end_far_ahead_back_at_once() -> None:
             q[floor] = model._q_all(model.initial_latent(xs), stay).mean(0).numpy()
     assert q[False][0] < 5.0 and q[True][0] > 12.0, q
     assert q[True][1] < q[True][0] - 5.0, q  # near the wall less is left, and Q knows it
+
+
+def test_returns_are_observed_where_what_the_data_misses_weighs_little() -> None:
+    """Every step of an episode that terminated; of one the time limit cut, the steps at
+    least log(0.05)/log(0.5) = 4.3 steps before the cut. Each index names its observation."""
+    episodes = walled_episodes(40, steps=12)
+    index, returns = observed_returns(episodes, 0.5)
+    flat, expected_index, expected = episodes.flat(), [], []
+    first = 0
+    for episode in episodes:
+        n, rewards = len(episode["actions"]), episode["rewards"].astype(np.float64)
+        for t in range(n):
+            if episode["terminated"][-1] or n - t >= 5:
+                expected_index.append(first + t)
+                expected.append(sum(0.5**k * r for k, r in enumerate(rewards[t:])))
+        first += n + 1
+    assert any(not e["terminated"][-1] for e in episodes)
+    np.testing.assert_array_equal(index, expected_index)
+    np.testing.assert_allclose(returns, expected)
+    np.testing.assert_array_equal(flat["observations"][index[:3]], flat["observations"][:3])
+
+
+def test_value_calibration_shows_a_value_short_of_the_returns_seen() -> None:
+    """The slow-target fit of the test above reads a value far under the returns its data
+    shows (1.9 against 20.1 on seed 0); the floored fit reads near them (16.8)."""
+    episodes, calibrations = walled_episodes(200), {}
+    for floor in (False, True):
+        cfg = ModelConfig(kind="tdmpc", hidden=32, latent_dim=16, updates=150, discount=0.99,
+                          tdmpc={"episodic": True, "return_floor": floor})  # fmt: skip
+        model = _fit(cfg, walled_spec(), episodes).model
+        calibrations[floor] = value_calibration(model, episodes, 0.99)
+    low, floored = calibrations[False], calibrations[True]
+    observed = low["model/value_observed_return"]
+    assert observed > 10.0 and floored["model/value_observed_return"] == observed
+    assert low["model/value_mean"] < 0.25 * observed, calibrations
+    assert floored["model/value_mean"] > 0.7 * observed, calibrations
+    assert floored["model/value_abs_error"] < low["model/value_abs_error"], calibrations
 
 
 def test_tdmpc_loss_ignores_what_follows_an_episodes_end() -> None:

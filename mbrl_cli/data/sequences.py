@@ -113,21 +113,49 @@ class SequenceSampler:
         return self.batch(index, rng)
 
 
-def _returns_to_termination(
-    flat: dict[str, np.ndarray], offsets: np.ndarray, ended: np.ndarray, discount: float
-) -> np.ndarray:
-    """Per transition, sum_k discount^k r_{t+k} to the end of an episode that terminated;
-    NaN in episodes that did not (what came after their last step is unknown)."""
+def _returns_to_go(flat: dict[str, np.ndarray], offsets: np.ndarray, discount: float) -> np.ndarray:
+    """Per transition, sum_k discount^k r_{t+k} to the last step of its episode."""
     rewards = flat["rewards"].astype(np.float64)
-    returns = np.full(len(rewards), np.nan, dtype=np.float32)
-    for start, steps, end in zip(offsets, flat["episode_lengths"], ended, strict=True):
-        if not end:
-            continue
+    returns = np.zeros(len(rewards))
+    for start, steps in zip(offsets, flat["episode_lengths"], strict=True):
         ahead = 0.0
         for t in range(start + steps - 1, start - 1, -1):
             ahead = rewards[t] + discount * ahead
             returns[t] = ahead
     return returns
+
+
+def _returns_to_termination(
+    flat: dict[str, np.ndarray], offsets: np.ndarray, ended: np.ndarray, discount: float
+) -> np.ndarray:
+    """Per transition, the discounted return to the end of an episode that terminated;
+    NaN in episodes that did not (what came after their last step is unknown)."""
+    returns = _returns_to_go(flat, offsets, discount).astype(np.float32)
+    lengths = flat["episode_lengths"]
+    returns[~np.repeat(ended.astype(bool), lengths)] = np.nan
+    return returns
+
+
+def observed_returns(
+    episodes: Episodes, discount: float, tail: float = 0.05
+) -> tuple[np.ndarray, np.ndarray]:
+    """The observations whose discounted return the data shows all but `tail` of, and
+    those returns: every step of an episode that terminated, and the steps of one cut by
+    its time limit at least log(tail)/log(discount) steps before the cut (what lies past
+    it would weigh under `tail`). Returns (indices into `flat()["observations"]`, returns)."""
+    flat = episodes.flat()
+    lengths = flat["episode_lengths"]
+    if not len(lengths):
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    trans_offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    obs_offsets = np.concatenate([[0], np.cumsum(lengths + 1)[:-1]])
+    ended = flat["terminated"][trans_offsets + lengths - 1].astype(bool)
+    step = np.arange(len(flat["rewards"])) - np.repeat(trans_offsets, lengths)
+    remaining = np.repeat(lengths, lengths) - step  # rewards counted from this step on
+    complete = np.repeat(ended, lengths) | (discount ** remaining.astype(np.float64) < tail)
+    obs_index = np.repeat(obs_offsets, lengths) + step
+    returns = _returns_to_go(flat, trans_offsets, discount)
+    return obs_index[complete], returns[complete]
 
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
