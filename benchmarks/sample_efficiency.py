@@ -169,11 +169,28 @@ class State:
             handle.write(json.dumps({"key": key, "result": result}, default=str) + "\n")
 
 
-def preset_job(preset: str, seed: int, overrides: list[str], uri: str, metric: str) -> Job:
-    command = [
-        sys.executable, "-m", "mbrl_cli", "run", preset, f"seed={seed}", *overrides,
-        "--json", "--tracking-uri", uri, "--experiment", f"bench-{preset}",
-    ]  # fmt: skip
+def preset_job(
+    preset: str,
+    seed: int,
+    overrides: list[str],
+    uri: str,
+    metric: str,
+    *,
+    tags: dict[str, str] | None = None,
+    resume_run: str | None = None,
+) -> Job:
+    """`mbrl run PRESET seed=S ...` tagged with `tags`, or with `resume_run` the
+    `mbrl run --resume` of that killed run (it goes on from its last checkpoint; its wall
+    time before the kill is unknown, so the result has `wall_s_since_resume` instead)."""
+    if resume_run is None:
+        command = [
+            sys.executable, "-m", "mbrl_cli", "run", preset, f"seed={seed}", *overrides,
+            "--json", "--tracking-uri", uri, "--experiment", f"bench-{preset}",
+            *(f"--tag={key}={value}" for key, value in (tags or {}).items()),
+        ]  # fmt: skip
+    else:
+        command = [sys.executable, "-m", "mbrl_cli", "run", "--resume", resume_run, "--json",
+                   "--tracking-uri", uri]  # fmt: skip
 
     def read(stdout: str, wall: float) -> dict:
         summary = json.loads(stdout)
@@ -187,7 +204,7 @@ def preset_job(preset: str, seed: int, overrides: list[str], uri: str, metric: s
             "run_id": summary["run_id"],
             "history": history,
             "final": parent.get("final/" + metric.replace("/", "_")),  # the target's metric
-            "wall_s": wall,
+            "wall_s" if resume_run is None else "wall_s_since_resume": wall,
             "plan_ms_per_action": statistics.median(planning) if planning else None,
             "time": {k: v for k, v in parent.items() if k.startswith("time/")},
         }

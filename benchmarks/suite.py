@@ -7,7 +7,9 @@ Each (task, seed) is `mbrl run METHOD env.id=... loop.env_steps=BUDGET target_re
 evaluate.every=E` — what describes the task, nothing about the method — in a process of
 its own, two at a time with `--jobs 2` (each pinned to its own core). Every finished run is
 appended to a state file beside the store as it ends, so a killed suite continues with
-`--resume` and runs only what is missing. With `--vs-sac`, stable-baselines3 SAC runs on
+`--resume` and runs only what is missing; a run the kill stopped after a checkpoint goes on
+from it (`mbrl run --resume`: each run is tagged `bench.suite_run` with its state file and
+key), so a seed longer than a session still ends. With `--vs-sac`, stable-baselines3 SAC runs on
 the same tasks and seeds (its evaluation every 1,000 steps on 5 episodes). HalfCheetah's
 target is SAC's median return after 100,000 steps, measured first (it needs --vs-sac).
 The JSON's `results` are in the format of sample_efficiency.py's, one per task, so
@@ -37,7 +39,11 @@ from sample_efficiency import (  # this folder, on sys.path when run as a script
     steps_to_target,
 )
 
+from mbrl_cli.tracking import TrackingStore
+from mbrl_cli.tracking import tags as tag
+
 SAC_REFERENCE_STEPS = 100_000
+SUITE_RUN_TAG = "bench.suite_run"  # "<state file>/<key>" on each method run
 
 
 @dataclass(frozen=True)
@@ -96,6 +102,20 @@ def _merged(out: Path, report: dict) -> dict:
     return {**report, "results": kept + list(fresh.values())}
 
 
+def _unfinished_run(uri: str, suite_run: str) -> str | None:
+    """The newest run of this suite entry that stopped after a checkpoint without
+    finishing (a killed session): `mbrl run --resume` of it goes on from there."""
+    store = TrackingStore(uri)
+    try:
+        for run in store.runs_tagged(SUITE_RUN_TAG, suite_run):
+            on_disk = store.is_remote or store.checkpoint_dir(run.run_id).is_dir()
+            if run.status != "FINISHED" and tag.LAST_CHECKPOINT in run.tags and on_disk:
+                return run.run_id
+    finally:
+        store.close()
+    return None
+
+
 def _run(pending: list[tuple[str, object]], state: State, jobs: int) -> None:
     keys = [key for key, _ in pending]
     run_jobs([job for _, job in pending], jobs, lambda i, result: state.add(keys[i], result))
@@ -149,10 +169,15 @@ def main() -> None:
     for task in tasks:
         metric = "eval/success_rate" if task.success else "eval/return_mean"
         for seed in seeds[: task.seeds or len(seeds)]:
-            if _key(args.method, task, seed) not in state.done:
+            key = _key(args.method, task, seed)
+            if key not in state.done:
                 words = [*task.overrides(targets[task.name]), *args.override]
-                job = preset_job(args.method, seed, words, args.tracking_uri, metric)
-                pending.append((_key(args.method, task, seed), job))
+                suite_run = f"{state.path.stem}/{key}"
+                resume_run = _unfinished_run(args.tracking_uri, suite_run) if args.resume else None
+                tags = {SUITE_RUN_TAG: suite_run}
+                job = preset_job(args.method, seed, words, args.tracking_uri, metric,
+                                 tags=tags, resume_run=resume_run)  # fmt: skip
+                pending.append((key, job))
             if args.vs_sac and _key("sac", task, seed) not in state.done:
                 job = sac_job(task.env_id, seed, args.sac_steps, targets[task.name], task.success)
                 pending.append((_key("sac", task, seed), job))

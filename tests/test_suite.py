@@ -4,8 +4,11 @@ runs nothing that finished and reports the same figures."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -15,11 +18,15 @@ TINY = ["collect.seed_steps=100", "collect.steps=100", "loop.env_steps=200",
         "model.mlp.max_epochs=2", "collect.policy=random", "evaluate.policy=random"]  # fmt: skip
 
 
+def _command(tmp_path: Path, *extra: str) -> list[str]:
+    return [sys.executable, str(ROOT / "benchmarks" / "suite.py"), "--method", "pets",
+            "--tasks", "pendulum", "--seeds", "0",
+            "--tracking-uri", f"sqlite:///{tmp_path / 'bench.db'}",
+            *(f"--override={w}" for w in TINY), *extra]  # fmt: skip
+
+
 def _suite(tmp_path: Path, *extra: str) -> dict:
-    command = [sys.executable, str(ROOT / "benchmarks" / "suite.py"), "--method", "pets",
-               "--tasks", "pendulum", "--seeds", "0",
-               "--tracking-uri", f"sqlite:///{tmp_path / 'bench.db'}",
-               *(f"--override={w}" for w in TINY), *extra]  # fmt: skip
+    command = _command(tmp_path, *extra)
     done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     return json.loads(done.stdout)
@@ -40,6 +47,32 @@ def test_the_suite_runs_a_method_preset_and_resumes_without_rerunning(tmp_path) 
     parents = [r for r in client.search_runs([experiment.experiment_id])
                if "mlflow.parentRunId" not in r.data.tags]  # fmt: skip
     assert len(parents) == 1
+
+
+def test_a_run_killed_with_its_suite_goes_on_from_its_checkpoint_on_resume(tmp_path) -> None:
+    """The end of a session kills the suite and its run at once (SIGKILL to the group);
+    `--resume` continues that run from its last checkpoint instead of starting it again."""
+    longer = ["--override=loop.env_steps=500", "--override=checkpoint.every=100"]
+    victim = subprocess.Popen(_command(tmp_path, *longer), cwd=tmp_path, text=True,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 300
+    while not list((tmp_path / "checkpoints").glob("*/ckpt-000002")):
+        assert victim.poll() is None, victim.stderr.read()[-2000:] if victim.stderr else ""
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    os.killpg(victim.pid, signal.SIGKILL)
+    victim.wait()
+    (killed,) = [p.name for p in (tmp_path / "checkpoints").iterdir()]
+    [entry] = _suite(tmp_path, *longer, "--resume")["results"]
+    [run] = entry["runs"]
+    assert run["run_id"] == killed and "wall_s_since_resume" in run and "wall_s" not in run
+    assert run["history"][-1][0] == 500  # evaluated at the budget's end
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'bench.db'}")
+    assert client.get_run(killed).info.status == "FINISHED"
+    assert client.get_run(killed).data.tags["mbrl.resumed_from"].startswith("ckpt-")
 
 
 def test_the_results_table_puts_sacs_median_and_the_ratio_beside_the_methods(monkeypatch) -> None:

@@ -640,6 +640,11 @@ class TrackingStore:
         records = [run_record(run) for run in runs]
         return [r for r in records if r.parent_id is None and r.kind is not None][:limit]
 
+    def runs_tagged(self, key: str, value: str) -> list[RunRecord]:
+        """Runs whose tag `key` (a user's `--tag`, say) is `value`, newest first."""
+        runs = self._search(f"tags.`{key}` = '{value}'")
+        return sorted(runs, key=lambda run: run.start_time, reverse=True)
+
     def sweep_runs(self, sweep_id: str, experiment_id: str) -> list[RunRecord]:
         """The sweep's own run and every trial run tagged with its id."""
         return self._search(f"tags.`{tag.SWEEP_ID}` = '{sweep_id}'", [experiment_id])
