@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from mbrl_cli.policies.rollout import OpenEpisode
 
 
 @dataclass
@@ -34,6 +37,8 @@ class LoopState:
     """Real-step counts of evaluations running in the background on the current artifacts."""
     versions: dict[str, int] = field(default_factory=dict)
     """How many times each artifact was produced: which model a background job has."""
+    open_episode: OpenEpisode | None = None
+    """The training env's episode that the last collection left running (next pass's)."""
 
     @classmethod
     def fresh(cls, seed: int) -> LoopState:

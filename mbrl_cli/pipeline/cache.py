@@ -26,6 +26,7 @@ from mbrl_cli.data.digests import META_NAME, file_digest, read_meta
 from mbrl_cli.loop.state import Evaluation, LoopState
 from mbrl_cli.pipeline.artifacts import load_artifact
 from mbrl_cli.pipeline.provenance import code_digest
+from mbrl_cli.policies.rollout import OpenEpisode
 from mbrl_cli.stages import STAGES
 from mbrl_cli.tracking import RunLog, TrackingStore
 from mbrl_cli.tracking import tags as tag
@@ -60,6 +61,8 @@ def stage_key(
             "sections": sections,
             "inputs": input_keys,
             "rng": rng_fingerprint(state),
+            # a collection that goes on with a running episode is another collection
+            "open_episode": state.open_episode and state.open_episode.to_json(),
             "code": code_digest(),
         }
     )[:32]
@@ -84,6 +87,7 @@ def state_after(state: LoopState, steps_before: int, evaluations_before: int) ->
             "loop_rng": state.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state().tolist(),
             "env_steps_spent": state.env_steps - steps_before,
+            "open_episode": state.open_episode and state.open_episode.to_json(),
             "evaluations": [  # steps relative to the stage's start
                 {**asdict(e), "env_steps": e.env_steps - steps_before}
                 for e in state.evaluations[evaluations_before:]
@@ -101,6 +105,8 @@ def apply_state_after(state: LoopState, text: str) -> None:
             Evaluation(**{**evaluation, "env_steps": state.env_steps + evaluation["env_steps"]})
         )
     state.env_steps += int(saved["env_steps_spent"])
+    if saved.get("open_episode"):  # the served stage left this episode running: go on with it
+        state.open_episode = OpenEpisode.from_json(saved["open_episode"])
 
 
 class StageCache:

@@ -33,6 +33,7 @@ from mbrl_cli.data.episodes import Chunk
 from mbrl_cli.errors import UserError, cause
 from mbrl_cli.loop.state import Evaluation, LoopState
 from mbrl_cli.pipeline.artifacts import load_artifact
+from mbrl_cli.policies.rollout import OpenEpisode
 
 if TYPE_CHECKING:
     from mbrl_cli.tracking import TrackingStore
@@ -154,6 +155,7 @@ def _write_staged(
         "pending_evaluations": state.pending_evaluations,
         "loop_rng": state.rng.bit_generator.state,
         "rng": capture_rng(),
+        "open_episode": state.open_episode and state.open_episode.to_json(),
         "metric_counts": metric_counts,
         "last_metrics": last_metrics,
     }
@@ -260,6 +262,8 @@ def load_checkpoint(folder: Path, device: Any) -> Restored:
     state.artifact_keys = dict(payload["artifact_keys"])
     state.evaluations = [Evaluation(**e) for e in payload["evaluations"]]
     state.pending_evaluations = [int(s) for s in payload.get("pending_evaluations", [])]
+    if payload.get("open_episode"):
+        state.open_episode = OpenEpisode.from_json(payload["open_episode"])
     for artifact in payload["artifact_kinds"]:
         saved = folder / "artifacts" / artifact
         if (saved / CHUNK_LIST).is_file():

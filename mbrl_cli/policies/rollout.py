@@ -142,6 +142,84 @@ def run_episodes_side_by_side(
     return [recorder.result() for recorder in recorders]
 
 
+@dataclass
+class OpenEpisode:
+    """An episode a loop pass left running when its step budget ran out: the next pass goes
+    on with it, so the later steps of episodes longer than a pass reach the data (else
+    every pass would start afresh, and a 1,000-step task would only ever show its first
+    `collect.steps`). `seed` and `actions` rebuild the env where it stood (a reset with that
+    seed, then the same actions) after a resume in a fresh process; `obs` and `info` are the
+    live env's, None until then."""
+
+    seed: int
+    actions: list[np.ndarray] = field(default_factory=list)
+    obs: np.ndarray | None = None
+    info: dict | None = None
+
+    def to_json(self) -> dict:
+        return {"seed": self.seed, "actions": [a.tolist() for a in self.actions]}
+
+    @classmethod
+    def from_json(cls, saved: dict) -> OpenEpisode:
+        return cls(int(saved["seed"]), [np.asarray(a) for a in saved["actions"]])
+
+
+def collect_pass(
+    env: MbrlEnv,
+    policy: Policy,
+    env_steps: int,
+    rng: np.random.Generator,
+    open_episode: OpenEpisode | None,
+    *,
+    explore: bool = True,
+    on_step: Callable[[int], None] | None = None,
+) -> tuple[Episodes, int, OpenEpisode | None]:
+    """`env_steps` raw steps that go on where the last pass stopped. The episode the budget
+    cuts is stored up to there, its last step marked truncated (a model's windows end
+    there and bootstrap), and returned open for the next pass instead of being dropped."""
+    episodes, spent = Episodes(), 0
+    policy.reset()
+    while spent < env_steps:
+        if open_episode is None:
+            seed = int(rng.integers(SEED_RANGE))
+            obs, info = env.reset(seed=seed)
+            open_episode = OpenEpisode(seed, [], obs, info)
+            policy.reset()
+        elif open_episode.obs is None:  # resumed: the env is rebuilt where it stood
+            open_episode.obs, open_episode.info = _replay(env, open_episode)
+        obs, info = open_episode.obs, open_episode.info
+        recorder = _EpisodeRecorder(obs, info, None)
+        ended = False
+        while not ended:
+            action = policy.act(obs, info, explore=explore)
+            obs, reward, term, trunc, info = env.step(action)
+            open_episode.actions.append(np.array(action, copy=True))
+            ended = term or trunc
+            cut = spent + recorder.env_steps + info["env_steps"] >= env_steps
+            recorder.add(action, obs, reward, term, trunc or cut, info, None)
+            if on_step is not None:
+                on_step(info["env_steps"])
+            if cut and not ended:
+                break
+        episodes.add(recorder.result().episode)
+        spent += recorder.env_steps
+        if ended:
+            open_episode = None
+        else:
+            open_episode.obs, open_episode.info = obs, info
+    return episodes, spent, open_episode
+
+
+def _replay(env: MbrlEnv, episode: OpenEpisode) -> tuple[np.ndarray, dict]:
+    """The env's reset with the episode's seed, then its actions: where it stood."""
+    obs, info = env.reset(seed=episode.seed)
+    for action in episode.actions:
+        obs, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            raise RuntimeError(f"the replay of episode seed {episode.seed} ended early")
+    return obs, info
+
+
 def collect_steps(
     env: MbrlEnv,
     policy: Policy,

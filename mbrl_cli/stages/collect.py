@@ -7,7 +7,7 @@ import time
 from mbrl_cli.data import Episodes
 from mbrl_cli.loop.context import StageContext
 from mbrl_cli.policies.factory import POLICY_SECTIONS, build_policy, policy_metrics
-from mbrl_cli.policies.rollout import collect_steps
+from mbrl_cli.policies.rollout import collect_pass
 from mbrl_cli.stages.registry import register_stage
 
 
@@ -29,9 +29,10 @@ def collect(ctx: StageContext) -> None:
     policy = build_policy(ctx, name, ctx.state.rng, noise=cfg.exploration_noise)
     started = time.perf_counter()
     with ctx.progress("collect", total=budget, unit="steps") as bar:
-        new, spent = collect_steps(
-            ctx.env("train"), policy, budget, ctx.state.rng, on_step=bar.advance
-        )
+        new, spent, ctx.state.open_episode = collect_pass(
+            ctx.env("train"), policy, budget, ctx.state.rng, ctx.state.open_episode,
+            on_step=bar.advance,
+        )  # fmt: skip
     elapsed = time.perf_counter() - started
     dataset = ctx.state.artifacts.get("dataset")
     if dataset is None:
