@@ -46,7 +46,10 @@ class EnvConfig(Section):
 
 class CollectConfig(Section):
     steps: int = Field(
-        1000, ge=1, description="Real env steps a collect stage gathers (per loop iteration)."
+        1000,
+        ge=1,
+        description="Real env steps a collect stage gathers (per loop iteration); the "
+        "episode it cuts goes on in the next one.",
     )
     seed_steps: int = Field(
         0, ge=0, description="Real env steps of random data before an online loop starts."
