@@ -157,8 +157,9 @@ def test_a_collection_pass_goes_on_with_the_episode_the_last_pass_left_running()
     """Pendulum's episodes are 200 steps and each pass 150: the second pass continues the
     first one's episode where it stood (no reset, no new seed), so the data holds its steps
     past 150; an episode left open survives a resume in a fresh env by its seed and actions."""
+    from mbrl_cli.data import OpenEpisode
     from mbrl_cli.policies.random import RandomPolicy
-    from mbrl_cli.policies.rollout import OpenEpisode, collect_pass
+    from mbrl_cli.policies.rollout import collect_pass
 
     cfg = EnvConfig(id="Pendulum-v1")
     rng = np.random.default_rng(0)

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from mbrl_cli.policies.rollout import OpenEpisode
+    from mbrl_cli.data import OpenEpisode
 
 
 @dataclass

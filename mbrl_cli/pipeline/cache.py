@@ -22,11 +22,11 @@ from typing import Any
 import torch
 
 from mbrl_cli.config.schema import RunConfig
+from mbrl_cli.data import OpenEpisode
 from mbrl_cli.data.digests import META_NAME, file_digest, read_meta
 from mbrl_cli.loop.state import Evaluation, LoopState
 from mbrl_cli.pipeline.artifacts import load_artifact
 from mbrl_cli.pipeline.provenance import code_digest
-from mbrl_cli.policies.rollout import OpenEpisode
 from mbrl_cli.stages import STAGES
 from mbrl_cli.tracking import RunLog, TrackingStore
 from mbrl_cli.tracking import tags as tag

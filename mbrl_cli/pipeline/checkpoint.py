@@ -27,13 +27,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from mbrl_cli.data import Episodes
+from mbrl_cli.data import Episodes, OpenEpisode
 from mbrl_cli.data.digests import check_format, file_digest, format_stamp
 from mbrl_cli.data.episodes import Chunk
 from mbrl_cli.errors import UserError, cause
 from mbrl_cli.loop.state import Evaluation, LoopState
 from mbrl_cli.pipeline.artifacts import load_artifact
-from mbrl_cli.policies.rollout import OpenEpisode
 
 if TYPE_CHECKING:
     from mbrl_cli.tracking import TrackingStore

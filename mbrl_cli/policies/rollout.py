@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mbrl_cli.data import Episodes
+from mbrl_cli.data import Episodes, OpenEpisode
 from mbrl_cli.envs import MbrlEnv
 from mbrl_cli.policies import BatchPolicy, Policy
 
@@ -140,28 +140,6 @@ def run_episodes_side_by_side(
             policy.keep(np.asarray(still, dtype=np.int64))
             running = [running[row] for row in still]
     return [recorder.result() for recorder in recorders]
-
-
-@dataclass
-class OpenEpisode:
-    """An episode a loop pass left running when its step budget ran out: the next pass goes
-    on with it, so the later steps of episodes longer than a pass reach the data (else
-    every pass would start afresh, and a 1,000-step task would only ever show its first
-    `collect.steps`). `seed` and `actions` rebuild the env where it stood (a reset with that
-    seed, then the same actions) after a resume in a fresh process; `obs` and `info` are the
-    live env's, None until then."""
-
-    seed: int
-    actions: list[np.ndarray] = field(default_factory=list)
-    obs: np.ndarray | None = None
-    info: dict | None = None
-
-    def to_json(self) -> dict:
-        return {"seed": self.seed, "actions": [a.tolist() for a in self.actions]}
-
-    @classmethod
-    def from_json(cls, saved: dict) -> OpenEpisode:
-        return cls(int(saved["seed"]), [np.asarray(a) for a in saved["actions"]])
 
 
 def collect_pass(
