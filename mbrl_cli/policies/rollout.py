@@ -207,17 +207,9 @@ def collect_steps(
     explore: bool = True,
     on_step: Callable[[int], None] | None = None,
 ) -> tuple[Episodes, int]:
-    """Whole episodes until `env_steps` raw steps are spent; the last one may be cut."""
-    episodes, spent = Episodes(), 0
-    while spent < env_steps:
-        result = run_episode(
-            env,
-            policy,
-            seed=int(rng.integers(SEED_RANGE)),
-            explore=explore,
-            max_env_steps=env_steps - spent,
-            on_step=on_step,
-        )
-        episodes.add(result.episode)
-        spent += result.env_steps
+    """Episodes from fresh resets until `env_steps` raw steps are spent; the last one may be
+    cut (and is not gone on with): a dataset of its own, outside an online loop."""
+    episodes, spent, _ = collect_pass(
+        env, policy, env_steps, rng, None, explore=explore, on_step=on_step
+    )
     return episodes, spent
