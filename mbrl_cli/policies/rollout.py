@@ -93,17 +93,40 @@ def run_episode(
     obs, info = env.reset(seed=seed)
     policy.reset()
     recorder = _EpisodeRecorder(obs, info, env.render_frame() if record_frames else None)
+    _step_until_end_or_budget(env, policy, recorder, obs, info, explore=explore,
+                              budget=max_env_steps, record_frames=record_frames,
+                              on_step=on_step)  # fmt: skip
+    return recorder.result()
+
+
+def _step_until_end_or_budget(
+    env: MbrlEnv,
+    policy: Policy,
+    recorder: _EpisodeRecorder,
+    obs: np.ndarray,
+    info: dict,
+    *,
+    explore: bool,
+    budget: int | None,
+    record_frames: bool = False,
+    on_step: Callable[[int], None] | None = None,
+    taken: list[np.ndarray] | None = None,
+) -> tuple[np.ndarray, dict, bool]:
+    """Steps the policy from (obs, info) into `recorder` until the episode ends or `budget`
+    raw steps are spent (that last step marked truncated); every action also goes to
+    `taken` where given. Returns the last (obs, info) and whether the episode ended."""
     while True:
         action = policy.act(obs, info, explore=explore)
         obs, reward, term, trunc, info = env.step(action)
-        if max_env_steps is not None and recorder.env_steps + info["env_steps"] >= max_env_steps:
-            trunc = True
-        recorder.add(action, obs, reward, term, trunc, info,
+        if taken is not None:
+            taken.append(np.array(action, copy=True))
+        cut = budget is not None and recorder.env_steps + info["env_steps"] >= budget
+        recorder.add(action, obs, reward, term, trunc or cut, info,
                      env.render_frame() if record_frames else None)  # fmt: skip
         if on_step is not None:
             on_step(info["env_steps"])
-        if term or trunc:
-            return recorder.result()
+        if term or trunc or cut:
+            return obs, info, bool(term or trunc)
 
 
 def run_episodes_side_by_side(
@@ -165,20 +188,11 @@ def collect_pass(
             policy.reset()
         elif open_episode.obs is None:  # resumed: the env is rebuilt where it stood
             open_episode.obs, open_episode.info = _replay(env, open_episode)
-        obs, info = open_episode.obs, open_episode.info
-        recorder = _EpisodeRecorder(obs, info, None)
-        ended = False
-        while not ended:
-            action = policy.act(obs, info, explore=explore)
-            obs, reward, term, trunc, info = env.step(action)
-            open_episode.actions.append(np.array(action, copy=True))
-            ended = term or trunc
-            cut = spent + recorder.env_steps + info["env_steps"] >= env_steps
-            recorder.add(action, obs, reward, term, trunc or cut, info, None)
-            if on_step is not None:
-                on_step(info["env_steps"])
-            if cut and not ended:
-                break
+        recorder = _EpisodeRecorder(open_episode.obs, open_episode.info, None)
+        obs, info, ended = _step_until_end_or_budget(
+            env, policy, recorder, open_episode.obs, open_episode.info, explore=explore,
+            budget=env_steps - spent, on_step=on_step, taken=open_episode.actions,
+        )  # fmt: skip
         episodes.add(recorder.result().episode)
         spent += recorder.env_steps
         if ended:
