@@ -156,7 +156,8 @@ def test_episodes_side_by_side_route_each_action_to_its_own_env() -> None:
 def test_a_collection_pass_goes_on_with_the_episode_the_last_pass_left_running() -> None:
     """Pendulum's episodes are 200 steps and each pass 150: the second pass continues the
     first one's episode where it stood (no reset, no new seed), so the data holds its steps
-    past 150; an episode left open survives a resume in a fresh env by its seed and actions."""
+    past 150, and its return counts both passes' steps; an episode left open survives a
+    resume in a fresh env by its seed and actions."""
     from mbrl_cli.data import OpenEpisode
     from mbrl_cli.policies.random import RandomPolicy
     from mbrl_cli.policies.rollout import collect_pass
@@ -165,22 +166,28 @@ def test_a_collection_pass_goes_on_with_the_episode_the_last_pass_left_running()
     rng = np.random.default_rng(0)
     policy = RandomPolicy(1, np.random.default_rng(1))
     with make_env(cfg) as env:
-        first, spent, open_episode = collect_pass(env, policy, 150, rng, None)
-        assert spent == 150 and len(first) == 1 and open_episode is not None
-        assert first[0]["truncated"][-1] and len(open_episode.actions) == 150
+        first = collect_pass(env, policy, 150, rng, None)
+        assert first.env_steps == 150 and len(first.episodes) == 1
+        assert first.finished_returns == []  # a piece is not an episode's return
+        opened = first.open_episode
+        assert opened is not None and len(opened.actions) == 150
+        assert first.episodes[0]["truncated"][-1]
         draws = rng.bit_generator.state
-        saved = OpenEpisode.from_json(open_episode.to_json())
+        saved = OpenEpisode.from_json(opened.to_json())
         policy_draws = policy.rng.bit_generator.state
-        second, spent, still_open = collect_pass(env, policy, 150, rng, open_episode)
-    head, tail = second[0], second[1]
-    np.testing.assert_array_equal(head["observations"][0], first[0]["observations"][-1])
+        second = collect_pass(env, policy, 150, rng, opened)
+    head, tail = second.episodes[0], second.episodes[1]
+    np.testing.assert_array_equal(head["observations"][0], first.episodes[0]["observations"][-1])
     assert len(head["actions"]) == 50 and head["truncated"][-1]  # the time limit at 200
-    assert len(tail["actions"]) == 100 and still_open is not None
-    assert len(still_open.actions) == 100 and still_open.seed != saved.seed
+    assert len(tail["actions"]) == 100 and second.open_episode is not None
+    assert len(second.open_episode.actions) == 100 and second.open_episode.seed != saved.seed
+    whole = np.concatenate([first.episodes[0]["rewards"], head["rewards"]]).astype(np.float64)
+    assert second.finished_returns == [pytest.approx(whole.sum(), rel=1e-6)]
     # a fresh process: the env is rebuilt where it stood and the pass comes out the same
     rng.bit_generator.state, policy.rng.bit_generator.state = draws, policy_draws
     with make_env(cfg) as env:
-        resumed, _, _ = collect_pass(env, policy, 150, rng, saved)
-    for live, again in zip(second, resumed, strict=True):
+        resumed = collect_pass(env, policy, 150, rng, saved)
+    assert resumed.finished_returns == second.finished_returns
+    for live, again in zip(second.episodes, resumed.episodes, strict=True):
         for key in live:
             np.testing.assert_array_equal(live[key], again[key])

@@ -219,6 +219,34 @@ def test_quickstart_evaluates_only_after_its_loop(cli, client) -> None:
     assert parent.data.metrics["final/real_steps"] == 400
 
 
+def test_collect_logs_the_returns_of_whole_episodes_across_passes(
+    cli, client, tracking_uri
+) -> None:
+    """Passes of 150 raw steps on Pendulum's 200-step episodes: the first pass ends no
+    episode and logs no return; the others each end one, whose return counts the steps
+    the pass before gathered too (the dataset's pieces, stitched back, give the same)."""
+    result = cli(
+        "run", "quickstart", *TINY, *RANDOM, "collect.seed_steps=150", "collect.steps=150",
+        "loop.env_steps=450", "--json",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    parent = client.get_run(summary["run_id"])
+    collect = next(c for c in _children(client, parent) if c.data.tags["mbrl.stage"] == "collect")
+    history = client.get_metric_history(collect.info.run_id, "collect/return_mean")
+    assert [m.step for m in history] == [300, 450]
+    ended = client.get_metric_history(collect.info.run_id, "collect/episodes")
+    assert [(m.step, m.value) for m in ended] == [(150, 0.0), (300, 1.0), (450, 1.0)]
+    local = mlflow.artifacts.download_artifacts(
+        artifact_uri=summary["artifacts"]["dataset"], tracking_uri=tracking_uri
+    )
+    dataset = Episodes.load(local)
+    rewards = np.concatenate([episode["rewards"] for episode in dataset]).astype(np.float64)
+    whole = [rewards[:200].sum(), rewards[200:400].sum()]
+    assert [m.value for m in history] == pytest.approx(whole, rel=1e-5)
+    assert whole[0] < -300  # 200 random steps, not a 50-step piece
+
+
 def test_stop_at_target_ends_the_loop_at_the_first_reach(cli, client) -> None:
     """A benchmark spends nothing past the target: evaluated every pass against a target
     any policy reaches, the loop stops after its first pass (200 seed + 100 loop steps of

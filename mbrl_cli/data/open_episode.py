@@ -14,12 +14,14 @@ class OpenEpisode:
     every pass would start afresh, and a 1,000-step task would only ever show its first
     `collect.steps`). `seed` and `actions` rebuild the env where it stood (a reset with that
     seed, then the same actions) after a resume in a fresh process; `obs` and `info` are the
-    live env's, None until then."""
+    live env's, None until then. `reward` sums the rewards of the steps already stored, so
+    the episode's return is whole when it ends (a rebuild sums them again)."""
 
     seed: int
     actions: list[np.ndarray] = field(default_factory=list)
     obs: np.ndarray | None = None
     info: dict | None = None
+    reward: float = 0.0
 
     def to_json(self) -> dict:
         return {"seed": self.seed, "actions": [a.tolist() for a in self.actions]}

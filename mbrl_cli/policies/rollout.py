@@ -165,6 +165,18 @@ def run_episodes_side_by_side(
     return [recorder.result() for recorder in recorders]
 
 
+@dataclass
+class CollectionPass:
+    """What one collection pass gathered: the episodes and pieces of episodes it stored,
+    the raw steps spent, the episode it left running, and the whole return of each episode
+    that ended in it (pieces stored by earlier passes included)."""
+
+    episodes: Episodes
+    env_steps: int
+    open_episode: OpenEpisode | None
+    finished_returns: list[float]
+
+
 def collect_pass(
     env: MbrlEnv,
     policy: Policy,
@@ -174,11 +186,11 @@ def collect_pass(
     *,
     explore: bool = True,
     on_step: Callable[[int], None] | None = None,
-) -> tuple[Episodes, int, OpenEpisode | None]:
+) -> CollectionPass:
     """`env_steps` raw steps that go on where the last pass stopped. The episode the budget
     cuts is stored up to there, its last step marked truncated (a model's windows end
     there and bootstrap), and returned open for the next pass instead of being dropped."""
-    episodes, spent = Episodes(), 0
+    episodes, spent, finished = Episodes(), 0, []
     policy.reset()
     while spent < env_steps:
         if open_episode is None:
@@ -187,29 +199,36 @@ def collect_pass(
             open_episode = OpenEpisode(seed, [], obs, info)
             policy.reset()
         elif open_episode.obs is None:  # resumed: the env is rebuilt where it stood
-            open_episode.obs, open_episode.info = _replay(env, open_episode)
+            _replay(env, open_episode)
         recorder = _EpisodeRecorder(open_episode.obs, open_episode.info, None)
         obs, info, ended = _step_until_end_or_budget(
             env, policy, recorder, open_episode.obs, open_episode.info, explore=explore,
             budget=env_steps - spent, on_step=on_step, taken=open_episode.actions,
         )  # fmt: skip
-        episodes.add(recorder.result().episode)
+        piece = recorder.result()
+        episodes.add(piece.episode)
         spent += recorder.env_steps
+        for reward in piece.episode["rewards"]:  # step by step: a rebuild sums the same
+            open_episode.reward += float(reward)
         if ended:
+            finished.append(open_episode.reward)
             open_episode = None
         else:
             open_episode.obs, open_episode.info = obs, info
-    return episodes, spent, open_episode
+    return CollectionPass(episodes, spent, open_episode, finished)
 
 
-def _replay(env: MbrlEnv, episode: OpenEpisode) -> tuple[np.ndarray, dict]:
-    """The env's reset with the episode's seed, then its actions: where it stood."""
+def _replay(env: MbrlEnv, episode: OpenEpisode) -> None:
+    """The env's reset with the episode's seed, then its actions: where it stood, and the
+    rewards it had gathered."""
     obs, info = env.reset(seed=episode.seed)
+    episode.reward = 0.0
     for action in episode.actions:
-        obs, _, term, trunc, info = env.step(action)
+        obs, reward, term, trunc, info = env.step(action)
+        episode.reward += float(np.float32(reward))  # as the stored rewards are
         if term or trunc:
             raise RuntimeError(f"the replay of episode seed {episode.seed} ended early")
-    return obs, info
+    episode.obs, episode.info = obs, info
 
 
 def collect_steps(
@@ -223,7 +242,5 @@ def collect_steps(
 ) -> tuple[Episodes, int]:
     """Episodes from fresh resets until `env_steps` raw steps are spent; the last one may be
     cut (and is not gone on with): a dataset of its own, outside an online loop."""
-    episodes, spent, _ = collect_pass(
-        env, policy, env_steps, rng, None, explore=explore, on_step=on_step
-    )
-    return episodes, spent
+    gathered = collect_pass(env, policy, env_steps, rng, None, explore=explore, on_step=on_step)
+    return gathered.episodes, gathered.env_steps

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from mbrl_cli.data import Episodes
 from mbrl_cli.loop.context import StageContext
 from mbrl_cli.policies.factory import POLICY_SECTIONS, build_policy, policy_metrics
@@ -29,23 +31,27 @@ def collect(ctx: StageContext) -> None:
     policy = build_policy(ctx, name, ctx.state.rng, noise=cfg.exploration_noise)
     started = time.perf_counter()
     with ctx.progress("collect", total=budget, unit="steps") as bar:
-        new, spent, ctx.state.open_episode = collect_pass(
+        gathered = collect_pass(
             ctx.env("train"), policy, budget, ctx.state.rng, ctx.state.open_episode,
             on_step=bar.advance,
         )  # fmt: skip
     elapsed = time.perf_counter() - started
+    ctx.state.open_episode = gathered.open_episode
     dataset = ctx.state.artifacts.get("dataset")
     if dataset is None:
         dataset = Episodes()
-    dataset.extend(new)
-    ctx.state.env_steps += spent
+    dataset.extend(gathered.episodes)
+    ctx.state.env_steps += gathered.env_steps
     ctx.produce("dataset", dataset)
-    returns = new.returns()
+    # Whole episodes only: a pass that ended none (a 1,000-step task, 200 steps a pass)
+    # logs no return rather than the return of a piece of one.
+    finished = gathered.finished_returns
+    returns = {"collect/return_mean": float(np.mean(finished))} if finished else {}
     ctx.log.metrics(
         {
-            "collect/return_mean": float(returns.mean()),
-            "collect/episodes": float(len(new)),
-            "collect/env_steps_per_s": spent / max(elapsed, 1e-9),
+            **returns,
+            "collect/episodes": float(len(finished)),
+            "collect/env_steps_per_s": gathered.env_steps / max(elapsed, 1e-9),
             "collect/dataset_transitions": float(dataset.num_transitions),
             **policy_metrics(policy),
         }
