@@ -22,8 +22,9 @@ model:
   updates: 200             # per loop pass of 200 raw steps: one per raw step, which is TD-MPC2's
                            # one per agent step where the action repeat is 1; on Pendulum two
                            # per step reached -200 no sooner (benchmarks/measurements/). On
-                           # cartpole-swingup (repeat 4) one per agent step (50) read 157.8 at
-                           # 6,200 against 218.2 with 200 (docs/history.md)
+                           # cartpole-swingup (repeat 4) one per agent step (50) read 387.8 at
+                           # 10,200 on seed 0 against 826.9 and 876.2 with 200 on seeds 0, 1
+                           # (benchmarks/measurements/tdmpc-cartpole-updates50.json)
   discount: auto           # TD-MPC2's rule from the episode length
   goal_relabel: auto       # goal tasks: HER's future goals
   tdmpc:
