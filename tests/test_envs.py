@@ -191,3 +191,35 @@ def test_a_collection_pass_goes_on_with_the_episode_the_last_pass_left_running()
     for live, again in zip(second.episodes, resumed.episodes, strict=True):
         for key in live:
             np.testing.assert_array_equal(live[key], again[key])
+
+
+def test_the_pieces_of_an_episode_that_passes_cut_show_its_whole_return() -> None:
+    """Passes of 150 steps on 200-step episodes store pieces of 150, 50 (the time limit)
+    and 100: the first two are one episode, so the return observed from its first step
+    runs through both, and steps near the first cut are observed too; pieces of fresh
+    resets are not joined."""
+    from mbrl_cli.data import Episodes
+    from mbrl_cli.data.sequences import continued_pieces, observed_returns
+    from mbrl_cli.policies.random import RandomPolicy
+    from mbrl_cli.policies.rollout import collect_pass, collect_steps
+
+    rng = np.random.default_rng(0)
+    policy = RandomPolicy(1, np.random.default_rng(1))
+    with make_env(EnvConfig(id="Pendulum-v1")) as env:
+        first = collect_pass(env, policy, 150, rng, None)
+        second = collect_pass(env, policy, 150, rng, first.open_episode)
+        fresh, _ = collect_steps(env, policy, 300, rng)
+    pieces = Episodes()
+    pieces.extend(first.episodes)
+    pieces.extend(second.episodes)
+    np.testing.assert_array_equal(continued_pieces(pieces.flat()), [False, True, False])
+    assert not continued_pieces(fresh.flat()).any()
+    discount = 0.9  # a step is observed with 29 or more steps after it (0.9^29 < 0.05)
+    index, returns = observed_returns(pieces, discount)
+    rewards = np.concatenate([first.episodes[0]["rewards"], second.episodes[0]["rewards"]])
+    whole = sum(discount**k * float(r) for k, r in enumerate(rewards))
+    assert index[0] == 0 and returns[0] == pytest.approx(whole)
+    # the first piece's 150 steps and the second's first 22, then the third's first 72:
+    # obs rows 0-149, 151-172 (after the first piece's 151 rows), 202-273
+    expected = [*range(150), *range(151, 173), *range(202, 274)]
+    np.testing.assert_array_equal(index, expected)

@@ -113,11 +113,16 @@ class SequenceSampler:
         return self.batch(index, rng)
 
 
-def _returns_to_go(flat: dict[str, np.ndarray], offsets: np.ndarray, discount: float) -> np.ndarray:
-    """Per transition, sum_k discount^k r_{t+k} to the last step of its episode."""
+def _returns_to_go(
+    flat: dict[str, np.ndarray], offsets: np.ndarray, discount: float,
+    lengths: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
+    """Per transition, sum_k discount^k r_{t+k} to the last step of its episode (or of the
+    runs of transitions `offsets` and `lengths` give)."""
     rewards = flat["rewards"].astype(np.float64)
     returns = np.zeros(len(rewards))
-    for start, steps in zip(offsets, flat["episode_lengths"], strict=True):
+    lengths = flat["episode_lengths"] if lengths is None else lengths
+    for start, steps in zip(offsets, lengths, strict=True):
         ahead = 0.0
         for t in range(start + steps - 1, start - 1, -1):
             ahead = rewards[t] + discount * ahead
@@ -142,20 +147,46 @@ def observed_returns(
     """The observations whose discounted return the data shows all but `tail` of, and
     those returns: every step of an episode that terminated, and the steps of one cut by
     its time limit at least log(tail)/log(discount) steps before the cut (what lies past
-    it would weigh under `tail`). Returns (indices into `flat()["observations"]`, returns)."""
+    it would weigh under `tail`). The pieces of one episode that collection passes cut
+    (`continued_pieces`) count as that episode. Returns (indices into
+    `flat()["observations"]`, returns)."""
     flat = episodes.flat()
     lengths = flat["episode_lengths"]
     if not len(lengths):
         return np.zeros(0, dtype=np.int64), np.zeros(0)
     trans_offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     obs_offsets = np.concatenate([[0], np.cumsum(lengths + 1)[:-1]])
-    ended = flat["terminated"][trans_offsets + lengths - 1].astype(bool)
-    step = np.arange(len(flat["rewards"])) - np.repeat(trans_offsets, lengths)
-    remaining = np.repeat(lengths, lengths) - step  # rewards counted from this step on
-    complete = np.repeat(ended, lengths) | (discount ** remaining.astype(np.float64) < tail)
-    obs_index = np.repeat(obs_offsets, lengths) + step
-    returns = _returns_to_go(flat, trans_offsets, discount)
+    # whole episodes: runs of adjacent pieces, whose transitions are adjacent in `flat`
+    starts = np.flatnonzero(~continued_pieces(flat))
+    whole = np.add.reduceat(lengths, starts)
+    whole_offsets = trans_offsets[starts]
+    ended = flat["terminated"][whole_offsets + whole - 1].astype(bool)
+    transitions = np.arange(len(flat["rewards"]))
+    remaining = np.repeat(whole_offsets + whole, whole) - transitions  # rewards from here on
+    complete = np.repeat(ended, whole) | (discount ** remaining.astype(np.float64) < tail)
+    obs_index = transitions + np.repeat(obs_offsets - trans_offsets, lengths)
+    returns = _returns_to_go(flat, whole_offsets, discount, whole)
     return obs_index[complete], returns[complete]
+
+
+def continued_pieces(flat: dict[str, np.ndarray]) -> np.ndarray:
+    """Per stored episode, whether it goes on with the one before it: a collection pass
+    that ran out of steps stored its episode up to there, marked truncated, and the next
+    pass went on from that observation (and state) without a reset. [E] bool."""
+    lengths = flat["episode_lengths"]
+    obs_offsets = np.concatenate([[0], np.cumsum(lengths + 1)[:-1]])
+    last_transition = np.cumsum(lengths) - 1
+    cut = flat["truncated"][last_transition] & ~flat["terminated"][last_transition]
+    linked = np.zeros(len(lengths), dtype=bool)
+    for key in ("observations", "states"):
+        if key not in flat or len(lengths) < 2:
+            continue
+        rows = flat[key]
+        first, last = rows[obs_offsets[1:]], rows[obs_offsets[:-1] + lengths[:-1]]
+        same = (first == last).reshape(len(first), -1).all(1)
+        linked[1:] = same if key == "observations" else linked[1:] & same
+    linked[1:] &= cut[:-1]
+    return linked
 
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
