@@ -14,7 +14,7 @@ from mbrl_cli.data.sequences import SequenceSampler, observed_returns
 from mbrl_cli.envs import describe_env, make_env
 from mbrl_cli.errors import UserError
 from mbrl_cli.models.checkpoint import ModelCheckpoint
-from mbrl_cli.models.layers import ShiftedConvEncoder, SimNorm
+from mbrl_cli.models.layers import ShiftedConvEncoder, SimNorm, bin_values, bins_mean, two_hot
 from mbrl_cli.planning import Planner, TrajectoryScorer
 from mbrl_cli.policies import RandomPolicy
 from mbrl_cli.policies.rollout import collect_steps
@@ -313,6 +313,48 @@ def test_tdmpc_q_learns_the_step_that_ends_an_episode() -> None:
             alive = model.continue_prob(model.imagine_step(z, push)[0]).numpy()
         assert (np.abs(q[:2]) < 0.6).all() and (q[2:] > 2.5).all(), (seed, q)
         assert (alive[:2] < 0.1).all() and (alive[2:] > 0.95).all(), (seed, alive)
+
+
+def test_two_hot_encodes_a_target_as_the_mean_of_two_bins() -> None:
+    """Each target's weight lies on the two bins around it and averages back to it; targets
+    past the range sit on its edge bin."""
+    values = bin_values(101)  # steps of 0.2 on [-10, 10]
+    targets = torch.tensor([0.0, 0.3, -2.71, 9.95, 14.0, -30.0])
+    encoded = two_hot(targets, values)
+    assert torch.allclose(encoded.sum(-1), torch.ones(6))
+    assert ((encoded > 0).sum(-1) <= 2).all()
+    np.testing.assert_allclose((encoded * values).sum(-1), [0.0, 0.3, -2.71, 9.95, 10, -10],
+                               atol=1e-5)  # fmt: skip
+    logits = torch.log(encoded.clamp_min(1e-12))
+    np.testing.assert_allclose(bins_mean(logits, values), (encoded * values).sum(-1), atol=1e-5)
+
+
+def test_tdmpc_with_discrete_heads_learns_rewards_and_the_end_of_an_episode() -> None:
+    """`model.tdmpc.bins`: the walled system of the test above through TD-MPC2's discrete
+    regression. Zeroed last layers start every head at 0; the fit learns the rewards (1
+    inside, 0 through the wall) closer than the scalar heads' 400 updates do (-0.12 to
+    0.95), Q near 0 for a push through the wall and the discounted sum of 1s inside (4.4
+    after 800 updates, where the bounded cross-entropy climbs slower than squared error:
+    2.0 after 400, against 3.4)."""
+    cfg = ModelConfig(kind="tdmpc", hidden=64, latent_dim=16, updates=800, discount=0.9,
+                      tdmpc={"episodic": True, "bins": 101})  # fmt: skip
+    torch.manual_seed(0)
+    fresh = ModelCheckpoint.fresh(cfg, walled_spec(), CPU).model.eval()
+    xs = torch.tensor([[0.9], [-0.9], [0.0], [0.3]])
+    push = torch.tensor([[1.0], [-1.0], [0.0], [0.0]])  # out, out, stay, stay
+    with torch.no_grad():
+        z = fresh.initial_latent(xs)
+        assert fresh._q_all(z, push).abs().max() < 1e-5
+        assert fresh.imagine_step(z, push)[1].abs().max() < 1e-5
+    model = _fit(cfg, walled_spec(), walled_episodes(200)).model.eval()
+    with torch.no_grad():
+        z = model.initial_latent(xs)
+        q = model._q_all(z, push).mean(0).numpy()
+        reward = model.imagine_step(z, push)[1].numpy()
+    assert (np.abs(q[:2]) < 0.3).all() and (q[2:] > 3.5).all(), q
+    np.testing.assert_allclose(reward, [0.0, 0.0, 1.0, 1.0], atol=0.05)
+    with pytest.raises(ValueError, match="bins"):
+        ModelConfig(kind="tdmpc", tdmpc={"bins": 2})
 
 
 def test_windows_carry_the_return_observed_to_a_termination() -> None:

@@ -138,6 +138,23 @@ class TDMPCModelConfig(Section):
         description="LayerNorm after each hidden layer of the Q ensemble, as TD-MPC2's Q; "
         "off: plain hidden layers.",
     )
+    bins: int = Field(
+        0,
+        ge=0,
+        le=255,
+        description="Reward and Q heads as TD-MPC2's discrete regression: a softmax over this "
+        "many bins evenly spaced on [-10, 10] in symlog space, trained by cross-entropy "
+        "against the target's two-hot encoding (TD-MPC2: 101); a loss whose gradient does "
+        "not grow with the error, so a far-off target cannot swamp the rest. 0: a scalar "
+        "regressed in symlog space by squared error.",
+    )
+
+    @model_validator(mode="after")
+    def _bins_span_the_range(self) -> TDMPCModelConfig:
+        if self.bins in (1, 2):
+            raise ValueError("model.tdmpc.bins must be 0 (scalar heads) or at least 3")
+        return self
+
     tau: float = Field(0.01, gt=0.0, le=1.0, description="Target Q update rate.")
     td_lambda: float = Field(
         0.0,

@@ -249,3 +249,35 @@ def symlog(x: Tensor) -> Tensor:
 
 def symexp(x: Tensor) -> Tensor:
     return torch.sign(x) * torch.expm1(x.abs())
+
+
+SYMLOG_BINS_RANGE = 10.0  # TD-MPC2's: bins on [-10, 10] in symlog space (|x| up to ~2e4)
+
+
+def bin_values(bins: int) -> Tensor:
+    """The symlog-space value of each bin of a discrete regression head."""
+    return torch.linspace(-SYMLOG_BINS_RANGE, SYMLOG_BINS_RANGE, bins)
+
+
+def two_hot(x: Tensor, values: Tensor) -> Tensor:
+    """Symlog-space targets [...] -> [..., K]: the weight split between the two bins around
+    each target (clamped to the range), so the encoding's mean is the target itself."""
+    bins = values.shape[0]
+    width = (values[-1] - values[0]) / (bins - 1)
+    position = ((x.clamp(values[0], values[-1]) - values[0]) / width).clamp(0, bins - 1)
+    low = position.floor().clamp(max=bins - 2)
+    upper = position - low  # in [0, 1]
+    encoded = torch.zeros(*x.shape, bins, device=x.device, dtype=x.dtype)
+    encoded.scatter_(-1, low.long()[..., None], (1 - upper)[..., None])
+    encoded.scatter_add_(-1, low.long()[..., None] + 1, upper[..., None])
+    return encoded
+
+
+def bins_mean(logits: Tensor, values: Tensor) -> Tensor:
+    """[..., K] logits -> the symlog-space value they predict, [...]."""
+    return (logits.softmax(-1) * values).sum(-1)
+
+
+def two_hot_loss(logits: Tensor, target: Tensor, values: Tensor) -> Tensor:
+    """Cross-entropy of [..., K] logits against symlog-space targets [...] -> [...]."""
+    return -(two_hot(target, values) * logits.log_softmax(-1)).sum(-1)

@@ -7,8 +7,9 @@ a tanh-Gaussian policy prior pi(z). Losses over H steps, weighted rho^t: latent
 consistency with the encoder of the real next observation, reward regression, TD
 targets for Q (one-step, or lambda-returns over the window's real rewards with
 `td_lambda`), and a policy that maximizes Q with an entropy bonus. Reward and Q heads
-regress in symlog space (as TD-MPC2's two-hot heads do, without the bins), so returns of
-hundreds are learned as fast as rewards of one. TD targets are clamped to the range of
+regress in symlog space, so returns of hundreds are learned as fast as rewards of one:
+by squared error, or with `bins` as TD-MPC2's discrete heads (a softmax over bins,
+cross-entropy against the target's two-hot encoding). TD targets are clamped to the range of
 discounted returns that the rewards seen so far allow, so a fast target Q (large `tau`)
 cannot run away on its own extrapolation. With `episodic`, a termination head
 T(z') learns where episodes end (binary cross-entropy, end windows oversampled): plans
@@ -40,10 +41,13 @@ from mbrl_cli.models.layers import (
     EnsembleMLP,
     ShiftedConvEncoder,
     SimNorm,
+    bin_values,
+    bins_mean,
     mlp,
     squashed_gaussian,
     symexp,
     symlog,
+    two_hot_loss,
 )
 
 TERMINATION_COEF = 1.0  # TD-MPC2's weight of the termination loss
@@ -95,9 +99,18 @@ class TDMPCModel(WorldModel):
         self.dynamics = nn.Sequential(
             mlp([latent + act, *hidden, latent], nn.SiLU, norm=True), SimNorm(tc.simnorm_group)
         )
-        self.reward_head = mlp([latent + act, *hidden, 1], nn.SiLU, norm=True)
+        # One output per head, or (`bins`) the logits of a discrete regression over bins.
+        outputs = tc.bins or 1
+        self.reward_head = mlp([latent + act, *hidden, outputs], nn.SiLU, norm=True)
         self.pi = mlp([latent, *hidden, 2 * act], nn.SiLU, norm=True)
-        self.q = EnsembleMLP(tc.num_q, [latent + act, *hidden, 1], norm=tc.q_norm)
+        self.q = EnsembleMLP(tc.num_q, [latent + act, *hidden, outputs], norm=tc.q_norm)
+        self.bins = tc.bins
+        if self.bins:  # as TD-MPC2: zero last layers, so every head starts at a uniform 0
+            self.register_buffer("bin_values", bin_values(self.bins))
+            with torch.no_grad():
+                self.reward_head[-1].weight.zero_()
+                self.reward_head[-1].bias.zero_()
+                self.q.layers[-1].weight.zero_()
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.register_buffer("q_scale", torch.ones(()))
         # The reward range seen in training: no discounted return can leave the range it
@@ -118,13 +131,30 @@ class TDMPCModel(WorldModel):
         )
 
     # -- pieces ---------------------------------------------------------------------
+    def _q_out(
+        self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False
+    ) -> Tensor:
+        """The Q heads' outputs, [num_q, B, 1] or (`bins`) [num_q, B, bins] logits."""
+        x = torch.cat([z, a], dim=-1)
+        net = net or self.q
+        return net(x.expand(self.cfg.tdmpc.num_q, *x.shape), frozen=frozen)
+
+    def _symlog_value(self, out: Tensor) -> Tensor:
+        """A head's outputs [..., 1 or bins] -> its prediction in symlog space [...]."""
+        return bins_mean(out, self.bin_values) if self.bins else out[..., 0]
+
+    def _symlog_error(self, out: Tensor, target: Tensor) -> Tensor:
+        """A head's loss against symlog-space targets, per prediction: squared error, or
+        (`bins`) cross-entropy against the targets' two-hot encoding."""
+        if self.bins:
+            return two_hot_loss(out, target, self.bin_values)
+        return (out[..., 0] - target) ** 2
+
     def _q_raw(
         self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False
     ) -> Tensor:
         """Q heads in symlog space, [num_q, B]: returns of any scale regress alike."""
-        x = torch.cat([z, a], dim=-1)
-        net = net or self.q
-        return net(x.expand(self.cfg.tdmpc.num_q, *x.shape), frozen=frozen)[..., 0]
+        return self._symlog_value(self._q_out(z, a, net, frozen))
 
     def _q_all(
         self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False
@@ -163,7 +193,7 @@ class TDMPCModel(WorldModel):
 
     def imagine_step(self, latent: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
         x = torch.cat([latent, action], dim=-1)
-        return self.dynamics(x), symexp(self.reward_head(x)[:, 0])
+        return self.dynamics(x), symexp(self._symlog_value(self.reward_head(x)))
 
     def continue_prob(self, latent: Tensor) -> Tensor:
         if self.termination_head is None:
@@ -205,15 +235,15 @@ class TDMPCModel(WorldModel):
         zs, consistency, reward_loss, value_loss, end_loss = [z], 0.0, 0.0, 0.0, 0.0
         for t in range(horizon):
             weight, real = tc.rho**t, None if steps is None else steps[:, t]
-            q_t = self._q_raw(z, actions[:, t])
-            q_err = (q_t - symlog(td_target[:, t])) ** 2  # [num_q, B]
+            q_t = self._q_out(z, actions[:, t])
+            q_err = self._symlog_error(q_t, symlog(td_target[:, t]))  # [num_q, B]
             value_loss = value_loss + weight * masked_mean(q_err, real)
             x = torch.cat([z, actions[:, t]], dim=-1)
-            r_raw = self.reward_head(x)[:, 0]
+            r_out = self.reward_head(x)
             z = self.dynamics(x)
             z_err, z_real = (z - targets_z[:, t]) ** 2, None if real is None else real[:, None]
             consistency = consistency + weight * masked_mean(z_err, z_real)
-            reward_err = (r_raw - symlog(rewards[:, t])) ** 2
+            reward_err = self._symlog_error(r_out, symlog(rewards[:, t]))
             reward_loss = reward_loss + weight * masked_mean(reward_err, real)
             if self.termination_head is not None:
                 end_logit = self.termination_head(z)[:, 0]
