@@ -149,12 +149,6 @@ class TDMPCModelConfig(Section):
         "regressed in symlog space by squared error.",
     )
 
-    @model_validator(mode="after")
-    def _bins_span_the_range(self) -> TDMPCModelConfig:
-        if self.bins in (1, 2):
-            raise ValueError("model.tdmpc.bins must be 0 (scalar heads) or at least 3")
-        return self
-
     tau: float = Field(0.01, gt=0.0, le=1.0, description="Target Q update rate.")
     td_lambda: float = Field(
         0.0,
@@ -195,6 +189,12 @@ class TDMPCModelConfig(Section):
         "instead of after a hundred target updates. Episodes cut by the time limit, and "
         "windows with hindsight goals, have no such bound.",
     )
+
+    @model_validator(mode="after")
+    def _bins_span_the_range(self) -> TDMPCModelConfig:
+        if self.bins in (1, 2):
+            raise ValueError("model.tdmpc.bins must be 0 (scalar heads) or at least 3")
+        return self
 
 
 class RSSMModelConfig(Section):

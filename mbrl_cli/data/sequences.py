@@ -178,14 +178,11 @@ def continued_pieces(flat: dict[str, np.ndarray]) -> np.ndarray:
     last_transition = np.cumsum(lengths) - 1
     cut = flat["truncated"][last_transition] & ~flat["terminated"][last_transition]
     linked = np.zeros(len(lengths), dtype=bool)
+    linked[1:] = cut[:-1]
     for key in ("observations", "states"):
-        if key not in flat or len(lengths) < 2:
-            continue
-        rows = flat[key]
-        first, last = rows[obs_offsets[1:]], rows[obs_offsets[:-1] + lengths[:-1]]
-        same = (first == last).reshape(len(first), -1).all(1)
-        linked[1:] = same if key == "observations" else linked[1:] & same
-    linked[1:] &= cut[:-1]
+        if key in flat and len(lengths) > 1:
+            first, last = flat[key][obs_offsets[1:]], flat[key][obs_offsets[:-1] + lengths[:-1]]
+            linked[1:] &= (first == last).reshape(len(first), -1).all(1)
     return linked
 
 
