@@ -40,7 +40,8 @@ def test_runs_sharing_the_cores_each_get_their_share(monkeypatch, another_run) -
     others = threads.other_mbrl_runs()  # the other test worker may start and end runs too
     assert another_run.pid in others
     monkeypatch.setattr(threads, "other_mbrl_runs", lambda: others)
-    assert threads.plan_threads().threads == 4 // (len(others) + 1)
+    # never below one thread, however many runs share the cores (a busy machine)
+    assert threads.plan_threads().threads == max(1, 4 // (len(others) + 1))
     monkeypatch.setattr(threads, "other_mbrl_runs", lambda: [])
     assert threads.plan_threads().threads == 4
 
