@@ -58,3 +58,46 @@ def test_system_metrics_switch_off(cli, client, monkeypatch) -> None:
     assert result.exit_code == 0, result.stderr
     metrics = client.get_run(json.loads(result.stdout)["run_id"]).data.metrics
     assert not [k for k in metrics if k.startswith("system/")]
+
+
+def test_a_lost_race_to_insert_a_shared_dataset_is_retried_a_few_times(monkeypatch) -> None:
+    """Two sweep trials logging the dataset they share at once: the server's insert of the
+    loser fails on the unique key (seen on a busy machine); its retry links the winner's."""
+    import pytest
+    from mlflow.exceptions import MlflowException
+
+    from mbrl_cli.tracking import store
+
+    monkeypatch.setattr(store, "LOCK_BACKOFF_S", (0.0, 0.0))
+    race = MlflowException(
+        "BAD_REQUEST: (sqlite3.IntegrityError) UNIQUE constraint failed: "
+        "datasets.experiment_id, datasets.name, datasets.digest"
+    )
+    calls: list[str] = []
+
+    class Client:
+        def __init__(self, losses: int) -> None:
+            self.losses = losses
+
+        def log_inputs(self, run_id: str, datasets: list) -> str:
+            calls.append(run_id)
+            if len(calls) <= self.losses:
+                raise race
+            return "linked"
+
+    assert store._RetryingClient(Client(losses=1)).log_inputs("run", datasets=[]) == "linked"
+    assert len(calls) == 2
+    calls.clear()
+    with pytest.raises(MlflowException, match="UNIQUE constraint"):  # a real duplicate
+        store._RetryingClient(Client(losses=100)).log_inputs("run", datasets=[])
+    assert len(calls) == store.RACE_RETRIES
+
+    class Missing:
+        def log_inputs(self, run_id: str, datasets: list) -> None:
+            calls.append(run_id)
+            raise MlflowException("RESOURCE_DOES_NOT_EXIST: run 'run' not found")
+
+    calls.clear()
+    with pytest.raises(MlflowException, match="not found"):  # any other error: no retry
+        store._RetryingClient(Missing()).log_inputs("run", datasets=[])
+    assert len(calls) == 1

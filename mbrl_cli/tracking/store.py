@@ -114,15 +114,27 @@ LOCK_RETRIES = 40
 LOCK_BACKOFF_S = (0.05, 2.0)
 
 
+RACE_RETRIES = 3
+
+
 def _is_lock_error(exc: BaseException) -> bool:
     text = str(exc).lower()
     return "database is locked" in text or "database table is locked" in text
 
 
+def _lost_insert_race(exc: BaseException) -> bool:
+    """Two writers inserting the same shared row at once: two sweep trials logging the one
+    dataset they share as an input. The loser's transaction is rolled back whole, and its
+    retry finds the winner's row and links to it."""
+    text = str(exc).lower()
+    return any(m in text for m in ("unique constraint", "duplicate key", "duplicate entry"))
+
+
 class _RetryingClient:
     """MlflowClient whose calls wait out sqlite's writer lock: several `mbrl run` processes
     (or sweep workers) share one sqlite file, and a writer that finds it locked retries
-    with backoff instead of losing the values it was logging."""
+    with backoff instead of losing the values it was logging. A lost race to insert a
+    shared row is retried too, a few times (a real duplicate fails the same way again)."""
 
     def __init__(self, client: Any) -> None:
         self._client = client
@@ -149,7 +161,8 @@ class _RetryingClient:
             try:
                 return attr(*args, **kwargs)
             except Exception as exc:
-                if not _is_lock_error(exc) or attempt == LOCK_RETRIES - 1:
+                race = _lost_insert_race(exc) and attempt < RACE_RETRIES - 1
+                if not (_is_lock_error(exc) or race) or attempt == LOCK_RETRIES - 1:
                     raise
                 time.sleep(delay)
                 delay = min(delay * 2, LOCK_BACKOFF_S[1])
