@@ -6,6 +6,10 @@ from __future__ import annotations
 
 import json
 
+import pytest
+from mlflow.exceptions import MlflowException
+
+from mbrl_cli.tracking import store
 from tests.conftest import TINY
 
 
@@ -63,11 +67,6 @@ def test_system_metrics_switch_off(cli, client, monkeypatch) -> None:
 def test_a_lost_race_to_insert_a_shared_dataset_is_retried_a_few_times(monkeypatch) -> None:
     """Two sweep trials logging the dataset they share at once: the server's insert of the
     loser fails on the unique key (seen on a busy machine); its retry links the winner's."""
-    import pytest
-    from mlflow.exceptions import MlflowException
-
-    from mbrl_cli.tracking import store
-
     monkeypatch.setattr(store, "LOCK_BACKOFF_S", (0.0, 0.0))
     race = MlflowException(
         "BAD_REQUEST: (sqlite3.IntegrityError) UNIQUE constraint failed: "

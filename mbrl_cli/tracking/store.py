@@ -112,9 +112,7 @@ def _wait_for_server(uri: str) -> None:
 
 LOCK_RETRIES = 40
 LOCK_BACKOFF_S = (0.05, 2.0)
-
-
-RACE_RETRIES = 3
+RACE_RETRIES = 3  # attempts at an insert that lost a race (a real duplicate fails each time)
 
 
 def _is_lock_error(exc: BaseException) -> bool:
