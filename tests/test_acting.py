@@ -270,6 +270,28 @@ def test_an_exploding_rollout_moves_the_actor_by_a_clipped_step_and_the_critic_b
     assert grad_norm(agent.critic) == pytest.approx(agent.cfg.grad_clip, rel=1e-4)
 
 
+def test_a_shorter_gradient_horizon_bounds_the_actors_gradient_through_an_unstable_model() -> None:
+    """The start that makes the 15-step gradient thousands of times its size (above): with
+    the actor's returns stopped at step 5 on the critic, the gradient crosses 5 model steps
+    and is ~1.5^10 smaller, while the critic still learns from all 15."""
+    starts = torch.cat([torch.linspace(-0.05, 0.05, 63)[:, None], torch.full((1, 1), 3.0)])
+    norms, critic_losses = {}, {}
+    for steps in (None, 5):
+        torch.manual_seed(0)
+        agent = ActorCritic(ActorConfig(horizon=15, gradient_horizon=steps, hidden=32), 1, 1,
+                            torch.device("cpu"))  # fmt: skip
+        figures = agent.update(UnstableModel(1, None), starts)
+        norms[steps], critic_losses[steps] = (
+            float(figures["actor/actor_grad_norm"]),
+            float(figures["actor/critic_loss"]),
+        )
+    assert norms[None] > 20 * norms[5]
+    assert critic_losses[5] == pytest.approx(critic_losses[None])  # the same 15-step targets
+
+    with pytest.raises(ValueError, match="gradient_horizon"):
+        ActorConfig(horizon=5, gradient_horizon=6)
+
+
 def _in_units(episodes: Episodes, scale: np.ndarray) -> Episodes:
     scaled = Episodes()
     for episode in episodes:

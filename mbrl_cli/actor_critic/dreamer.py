@@ -4,8 +4,11 @@ From real latents, the actor imagines `horizon` steps through the world model. T
 are lambda-returns bootstrapped by the slow critic (or, with the value off, truncated
 reward sums: the myopic agent). The actor maximizes the normalized targets by
 backpropagating through the model's dynamics (continuous actions), plus an entropy
-bonus; the critic regresses the targets and is tracked by a slow copy. The world model
-itself is never updated here. The actor's gradient is clipped tightly
+bonus; the critic regresses the targets and is tracked by a slow copy. With
+`actor.gradient_horizon` K below the horizon, the actor's returns stop at step K on the
+critic's value, so its gradient crosses at most K model steps, while the critic's targets
+still cover the whole rollout. The world model itself is never updated here. The
+actor's gradient is clipped tightly
 (`actor.actor_grad_clip`): through an unstable task's dynamics, a rare rollout's gradient
 is hundreds of times the usual, and one Adam step on it can undo a balancing policy.
 Actor and critic read the model's `head_inputs`, not the raw latent: on a raw state, the
@@ -78,10 +81,17 @@ class ActorCritic:
         """The critic's value of latents of `model`, in reward units."""
         return self.critic(self._inputs(model, latent))
 
+    @property
+    def gradient_steps(self) -> int:
+        """Imagined steps the actor's objective covers (the rest feed the critic only)."""
+        return self.cfg.gradient_horizon or self.cfg.horizon
+
     def imagine(self, model: WorldModel, start: Tensor) -> Imagined:
         latents, rewards, continues, log_probs = [start], [], [], []
         z = start
-        for _ in range(self.cfg.horizon):
+        for t in range(self.cfg.horizon):
+            if t == self.gradient_steps:  # past the actor's returns: nothing to carry back
+                z = z.detach()
             action, log_prob = self.act(model, z)
             z, reward = model.imagine_step(z, action)
             latents.append(z)
@@ -95,13 +105,17 @@ class ActorCritic:
             torch.stack(log_probs),
         )
 
-    def targets(self, imagined: Imagined, values: Tensor) -> Tensor:
+    def targets(self, imagined: Imagined, values: Tensor, steps: int | None = None) -> Tensor:
+        """Returns [steps, B] over the first `steps` imagined steps (all by default),
+        bootstrapped with the value at `steps`."""
         cfg = self.cfg
+        steps = imagined.rewards.shape[0] if steps is None else steps
+        rewards, continues = imagined.rewards[:steps], imagined.continues[:steps]
         if cfg.use_value:
             return lambda_returns(
-                imagined.rewards, values, imagined.continues, cfg.discount, cfg.return_lambda
+                rewards, values[: steps + 1], continues, cfg.discount, cfg.return_lambda
             )
-        return truncated_returns(imagined.rewards, imagined.continues, cfg.discount)
+        return truncated_returns(rewards, continues, cfg.discount)
 
     def update(self, model: WorldModel, start: Tensor) -> dict[str, Tensor]:
         """One actor and one critic step from start latents [B, D]. Its figures come back
@@ -118,7 +132,11 @@ class ActorCritic:
             ).detach()
             scale = self.scale.update(returns)
             entropy = -imagined.log_probs
-            actor_loss = -(weights * (returns / scale + cfg.entropy_coef * entropy)).mean()
+            steps = self.gradient_steps
+            ahead = returns if steps == cfg.horizon else self.targets(imagined, values, steps)
+            actor_loss = -(
+                weights[:steps] * (ahead / scale + cfg.entropy_coef * entropy[:steps])
+            ).mean()
         self._check_finite("actor", actor_loss)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()

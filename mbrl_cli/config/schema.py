@@ -317,6 +317,14 @@ class PlanConfig(Section):
 
 class ActorConfig(Section):
     horizon: int = Field(15, ge=1, le=200, description="Imagination horizon (Dreamer: 15).")
+    gradient_horizon: int | None = Field(
+        None,
+        ge=1,
+        description="Imagined steps the actor's objective runs back through the model: its "
+        "lambda-returns stop there on the critic's value, while the rollout goes on to "
+        "`horizon` for the critic's targets. None: the whole horizon. Through unstable "
+        "dynamics (a pole) the gradient multiplies by each step's growth.",
+    )
     use_value: bool = Field(True, description="off: returns are truncated reward sums (myopic).")
     return_lambda: float = Field(0.95, ge=0.0, le=1.0, description="lambda of the lambda-returns.")
     discount: float = Field(
@@ -346,6 +354,15 @@ class ActorConfig(Section):
         "100-1000x the usual ~0.3: one such step threw a balancing actor to full push "
         "(docs/history.md).",
     )
+
+    @model_validator(mode="after")
+    def _gradient_within_the_rollout(self) -> ActorConfig:
+        if self.gradient_horizon is not None and self.gradient_horizon > self.horizon:
+            raise ValueError(
+                f"actor.gradient_horizon ({self.gradient_horizon}) must not exceed "
+                f"actor.horizon ({self.horizon})"
+            )
+        return self
 
 
 class LoopConfig(Section):
