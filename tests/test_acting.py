@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pytest
 import torch
@@ -292,51 +290,6 @@ def test_a_shorter_gradient_horizon_bounds_the_actors_gradient_through_an_unstab
 
     with pytest.raises(ValueError, match="gradient_horizon"):
         ActorConfig(horizon=5, gradient_horizon=6)
-
-
-class CliffModel(KnownModel):
-    """Contracting near 0 and growing 1.5x a step past |x| = 1: rollouts from near 0 have
-    ordinary gradients, one start past the edge a spike."""
-
-    def imagine_step(self, latent, action):
-        nxt = torch.where(latent.abs() < 1, 0.5, 1.5) * latent + 0.3 * action
-        return nxt, -(nxt[:, 0] ** 2)
-
-
-def test_an_update_whose_gradient_spikes_is_dropped_and_ordinary_ones_step() -> None:
-    """Calm rollouts set the running norm; one start past the cliff then makes a spike
-    that leaves the actor where a zero gradient would, and calm updates go on moving it."""
-    torch.manual_seed(0)
-    cfg = ActorConfig(horizon=15, hidden=32, grad_spike_ratio=10.0)
-    agent = ActorCritic(cfg, 1, 1, torch.device("cpu"))
-    calm = torch.linspace(-0.5, 0.5, 64)[:, None]
-    spiking = torch.cat([calm[:63], torch.full((1, 1), 3.0)])
-    model = CliffModel(1, None)
-
-    def weights() -> torch.Tensor:
-        return torch.cat([p.detach().flatten() for p in agent.actor.parameters()])
-
-    for _ in range(5):
-        assert float(agent.update(model, calm)["actor/dropped_updates"]) == 0.0
-    # Adam's momentum moves a dropped update; its own gradient does not: the step is the
-    # one a zero gradient takes.
-    twin = ActorCritic(cfg, 1, 1, torch.device("cpu"))
-    twin.load_state_dict(copy.deepcopy(agent.state_dict()))  # its own optimizer state
-    for param in twin.actor.parameters():
-        param.grad = torch.zeros_like(param)
-    twin.actor_opt.step()
-    figures = agent.update(model, spiking)
-    assert float(figures["actor/dropped_updates"]) == 1.0
-    assert float(figures["actor/actor_grad_norm"]) > 100 * cfg.actor_grad_clip
-    torch.testing.assert_close(weights(), torch.cat(
-        [p.detach().flatten() for p in twin.actor.parameters()]))  # fmt: skip
-    before = weights()
-    assert float(agent.update(model, calm)["actor/dropped_updates"]) == 0.0
-    assert not torch.equal(weights(), before)
-
-    restored = ActorCritic(cfg, 1, 1, torch.device("cpu"))
-    restored.load_state_dict(agent.state_dict())
-    torch.testing.assert_close(restored.log_grad_norm, agent.log_grad_norm)
 
 
 def _in_units(episodes: Episodes, scale: np.ndarray) -> Episodes:

@@ -18,7 +18,6 @@ features a goal-reaching policy needs can be 60x smaller than the velocities bes
 from __future__ import annotations
 
 import copy
-import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -32,8 +31,6 @@ from mbrl_cli.config.schema import ActorConfig
 from mbrl_cli.errors import NonFiniteLossError
 from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.layers import symlog
-
-SPIKE_MEAN_DECAY = 0.99  # of the running mean of the actor's log gradient norm
 
 
 @contextmanager
@@ -67,7 +64,6 @@ class ActorCritic:
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
         self.scale = PercentileScale()
-        self.log_grad_norm: Tensor | None = None  # the actor's, for grad_spike_ratio
         self.updates = 0
         # Checkpoints from before head inputs existed were trained on raw latents.
         self.reads_head_inputs = True
@@ -145,7 +141,6 @@ class ActorCritic:
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         actor_grad = torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.actor_grad_clip)
-        dropped = self._drop_a_spike(actor_grad)
         self.actor_opt.step()
 
         predicted = self.critic.raw(heads[:-1].detach())
@@ -171,29 +166,8 @@ class ActorCritic:
             "actor/critic_loss": critic_loss.detach(),
             "actor/entropy": entropy.detach().mean(),
             "actor/actor_grad_norm": actor_grad.detach(),  # before clipping
-            "actor/dropped_updates": dropped,  # 1 when dropped: its mean is the share
             "actor/return_scale": scale.detach(),
         }
-
-    def _drop_a_spike(self, grad_norm: Tensor) -> Tensor:
-        """Zeroes the actor's gradient when its norm is a spike against the running
-        geometric mean (on the device: no read back). A spike moves the mean by at most
-        the ratio's share, so a lasting change of scale is still followed."""
-        ratio = self.cfg.grad_spike_ratio
-        if ratio is None:
-            return torch.zeros((), device=grad_norm.device)
-        log_norm = torch.log(grad_norm.detach().clamp_min(1e-12))
-        if self.log_grad_norm is None:
-            self.log_grad_norm = log_norm
-        limit = self.log_grad_norm + math.log(ratio)
-        spike = log_norm > limit
-        for param in self.actor.parameters():
-            if param.grad is not None:
-                param.grad.mul_((~spike).to(param.grad.dtype))
-        self.log_grad_norm = torch.lerp(
-            self.log_grad_norm, torch.minimum(log_norm, limit), 1 - SPIKE_MEAN_DECAY
-        )
-        return spike.float()
 
     def _check_finite(self, name: str, loss: Tensor) -> None:
         """Before its optimizer steps, so the weights a checkpoint holds stay finite."""
@@ -213,7 +187,6 @@ class ActorCritic:
             "return_range": self.scale.range.detach().cpu(),
             "updates": self.updates,
             "reads_head_inputs": self.reads_head_inputs,
-            "log_grad_norm": None if self.log_grad_norm is None else self.log_grad_norm.cpu(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -225,6 +198,3 @@ class ActorCritic:
         self.scale.range = state["return_range"]
         self.updates = int(state["updates"])
         self.reads_head_inputs = bool(state.get("reads_head_inputs", False))
-        log_norm = state.get("log_grad_norm")
-        device = self.scale.range.device
-        self.log_grad_norm = None if log_norm is None else log_norm.to(device)

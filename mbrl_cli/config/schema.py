@@ -354,14 +354,6 @@ class ActorConfig(Section):
         "100-1000x the usual ~0.3: one such step threw a balancing actor to full push "
         "(docs/history.md).",
     )
-    grad_spike_ratio: float | None = Field(
-        None,
-        gt=1.0,
-        description="An actor update whose gradient norm is over this many times its running "
-        "geometric mean is dropped (its gradient zeroed; Adam's momentum still moves): on "
-        "an unstable task a rare update's gradient is 100-1000x the usual and points where "
-        "the model's growth is largest. None: every update steps.",
-    )
 
     @model_validator(mode="after")
     def _gradient_within_the_rollout(self) -> ActorConfig:
