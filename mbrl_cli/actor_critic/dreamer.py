@@ -8,9 +8,9 @@ bonus; the critic regresses the targets and is tracked by a slow copy. With
 `actor.gradient_horizon` K below the horizon, the actor's returns stop at step K on the
 critic's value, so its gradient crosses at most K model steps, while the critic's targets
 still cover the whole rollout. The world model itself is never updated here. The
-actor's gradient is clipped tightly
-(`actor.actor_grad_clip`): through an unstable task's dynamics, a rare rollout's gradient
-is hundreds of times the usual, and one Adam step on it can undo a balancing policy.
+actor's gradient is clipped tightly (`actor.actor_grad_clip`): through an unstable task's
+dynamics, a rare rollout's gradient is hundreds of times the usual, and one Adam step on
+it can undo a balancing policy.
 Actor and critic read the model's `head_inputs`, not the raw latent: on a raw state, the
 features a goal-reaching policy needs can be 60x smaller than the velocities beside them.
 """
