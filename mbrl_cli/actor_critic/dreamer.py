@@ -88,9 +88,9 @@ class ActorCritic:
 
     def imagine(self, model: WorldModel, start: Tensor) -> Imagined:
         latents, rewards, continues, log_probs = [start], [], [], []
-        z = start
+        z, cut = start, self.gradient_steps
         for t in range(self.cfg.horizon):
-            if t == self.gradient_steps:  # past the actor's returns: nothing to carry back
+            if t == cut:  # past the actor's returns: nothing to carry back
                 z = z.detach()
             action, log_prob = self.act(model, z)
             z, reward = model.imagine_step(z, action)
