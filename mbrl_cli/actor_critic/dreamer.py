@@ -32,6 +32,15 @@ from mbrl_cli.errors import NonFiniteLossError
 from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.layers import symlog
 
+PROBE_SIZE = 1e-3  # the probe's change, in units of the start latents' spread
+PROBE_SCALE_FLOOR = 1e-3  # a spread for latent dims the starts do not vary in
+
+
+def _spread(start: Tensor) -> Tensor:
+    """Per latent dim, how much the starts vary: the probe's unit, so its growth is the
+    same whatever the units of the state."""
+    return start.std(0, correction=0).clamp_min(PROBE_SCALE_FLOOR)
+
 
 @contextmanager
 def frozen(model: WorldModel) -> Iterator[None]:
@@ -105,24 +114,58 @@ class ActorCritic:
             torch.stack(log_probs),
         )
 
-    def targets(self, imagined: Imagined, values: Tensor, steps: int | None = None) -> Tensor:
-        """Returns [steps, B] over the first `steps` imagined steps (all by default),
-        bootstrapped with the value at `steps`."""
+    def targets(self, imagined: Imagined, values: Tensor, cut: Tensor | None = None) -> Tensor:
+        """Returns [H, B] bootstrapped with the value at H, or at each row's `cut` [B]."""
         cfg = self.cfg
-        steps = imagined.rewards.shape[0] if steps is None else steps
-        rewards, continues = imagined.rewards[:steps], imagined.continues[:steps]
         if cfg.use_value:
             return lambda_returns(
-                rewards, values[: steps + 1], continues, cfg.discount, cfg.return_lambda
+                imagined.rewards,
+                values,
+                imagined.continues,
+                cfg.discount,
+                cfg.return_lambda,
+                cut,
             )
-        return truncated_returns(rewards, continues, cfg.discount)
+        return truncated_returns(imagined.rewards, imagined.continues, cfg.discount, cut)
+
+    def probe(self, model: WorldModel, start: Tensor) -> Tensor | None:
+        """With `actor.gradient_growth`: latents [H+1, B, D] of the rollout that `imagine`
+        is about to draw, from starts moved by a small change. The random stream is put
+        back after it, so the rollout replays the same draws and the two paths differ by
+        that change alone."""
+        if self.cfg.gradient_growth is None:
+            return None
+        generator = torch.Generator(start.device).manual_seed(self.updates)
+        direction = torch.randn(start.shape, generator=generator, device=start.device)
+        direction = direction / torch.linalg.vector_norm(direction, dim=-1, keepdim=True)
+        devices = [] if start.device.type == "cpu" else [start.device.index or 0]
+        with torch.no_grad(), torch.random.fork_rng(devices, device_type=start.device.type):
+            return self.imagine(model, start + PROBE_SIZE * _spread(start) * direction).latents
+
+    def gradient_cut(self, imagined: Imagined, moved: Tensor | None) -> Tensor | None:
+        """Imagined steps [B] each row's actor objective runs back through the model; None:
+        the whole horizon. A probe's change that grew past `actor.gradient_growth` along a
+        row's path says the actor's gradient through it grew alike: the row stops at the
+        last step within the bound (at least one)."""
+        cfg = self.cfg
+        steps = self.gradient_steps
+        if moved is None:
+            return None if steps == cfg.horizon else torch.full_like(imagined.rewards[0], steps)
+        base = imagined.latents.detach()
+        drift = torch.linalg.vector_norm((base - moved) / _spread(base[0]), dim=-1)  # [H+1, B]
+        growth = torch.cummax(drift[1:] / drift[:1], dim=0).values
+        within = (growth <= cfg.gradient_growth).sum(0).clamp(1, steps)
+        return within.to(imagined.rewards.dtype)
 
     def update(self, model: WorldModel, start: Tensor) -> dict[str, Tensor]:
         """One actor and one critic step from start latents [B, D]. Its figures come back
         as 0-d tensors on the device, for the caller to read once after many updates."""
         cfg = self.cfg
         with frozen(model):
-            imagined = self.imagine(model, start.detach())
+            start = start.detach()
+            moved = self.probe(model, start)
+            imagined = self.imagine(model, start)
+            cut = self.gradient_cut(imagined, moved)
             heads = self._inputs(model, imagined.latents)  # what both critics read
             values = self.slow_critic(heads)  # [H+1, B]
             returns = self.targets(imagined, values)
@@ -132,11 +175,15 @@ class ActorCritic:
             ).detach()
             scale = self.scale.update(returns)
             entropy = -imagined.log_probs
-            steps = self.gradient_steps
-            ahead = returns if steps == cfg.horizon else self.targets(imagined, values, steps)
-            actor_loss = -(
-                weights[:steps] * (ahead / scale + cfg.entropy_coef * entropy[:steps])
-            ).mean()
+            objective = weights * (
+                (returns if cut is None else self.targets(imagined, values, cut)) / scale
+                + cfg.entropy_coef * entropy
+            )
+            if cut is None:
+                actor_loss = -objective.mean()
+            else:  # each row's steps before its cut
+                ahead = torch.arange(cfg.horizon, device=cut.device)[:, None] < cut
+                actor_loss = -(objective * ahead).sum() / ahead.sum()
         self._check_finite("actor", actor_loss)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
@@ -167,6 +214,9 @@ class ActorCritic:
             "actor/entropy": entropy.detach().mean(),
             "actor/actor_grad_norm": actor_grad.detach(),  # before clipping
             "actor/return_scale": scale.detach(),
+            "actor/gradient_steps": (
+                torch.full_like(scale, cfg.horizon) if cut is None else cut.mean()
+            ).detach(),
         }
 
     def _check_finite(self, name: str, loss: Tensor) -> None:

@@ -325,6 +325,16 @@ class ActorConfig(Section):
         "`horizon` for the critic's targets. None: the whole horizon. Through unstable "
         "dynamics (a pole) the gradient multiplies by each step's growth.",
     )
+    gradient_growth: float | None = Field(
+        None,
+        gt=1.0,
+        description="A horizon for the actor's gradient that follows the model, row by "
+        "row: a small change of the start latent is carried along each imagined path, and "
+        "the row's lambda-returns stop on the critic's value at the last step where it has "
+        "grown at most this many times (at least one step; never past "
+        "`gradient_horizon`). Through a pole's unstable model it grows ~1.5x a step and "
+        "so does the gradient. None: off. Costs one more forward rollout an update.",
+    )
     use_value: bool = Field(True, description="off: returns are truncated reward sums (myopic).")
     return_lambda: float = Field(0.95, ge=0.0, le=1.0, description="lambda of the lambda-returns.")
     discount: float = Field(
