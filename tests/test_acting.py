@@ -225,6 +225,21 @@ def test_truncated_targets_ignore_the_value_and_lambda_returns_use_it() -> None:
         assert bool(targets.mean() > 50) is expect_value
 
 
+def test_returns_cut_per_row_are_those_of_the_shorter_rollout() -> None:
+    torch.manual_seed(0)
+    rewards, continues = torch.randn(6, 2), torch.rand(6, 2)
+    values = torch.randn(7, 2)
+    cut = torch.tensor([2.0, 6.0])
+    for steps, row in ((2, 0), (6, 1)):
+        short = lambda_returns(rewards[:steps], values[: steps + 1], continues[:steps], 0.9, 0.8)
+        cut_returns = lambda_returns(rewards, values, continues, 0.9, 0.8, cut)
+        torch.testing.assert_close(cut_returns[:steps, row], short[:, row])
+        myopic = truncated_returns(rewards[:steps], continues[:steps], 0.9)
+        torch.testing.assert_close(
+            truncated_returns(rewards, continues, 0.9, cut)[:steps, row], myopic[:, row]
+        )
+
+
 def test_actor_critic_improves_its_imagined_return() -> None:
     torch.manual_seed(0)
     goal = 1.0
@@ -290,6 +305,41 @@ def test_a_shorter_gradient_horizon_bounds_the_actors_gradient_through_an_unstab
 
     with pytest.raises(ValueError, match="gradient_horizon"):
         ActorConfig(horizon=5, gradient_horizon=6)
+
+
+class HalfUnstableModel(KnownModel):
+    """x' = 1.5 x where x > 0 (a pole falling), 0.5 x where x < 0 (a damped system)."""
+
+    def imagine_step(self, latent, action):
+        nxt = torch.where(latent > 0, 1.5, 0.5) * latent + 0.01 * action
+        return nxt, -(nxt[:, 0] ** 2)
+
+
+def test_the_actors_gradient_stops_where_its_own_path_grows_past_the_bound() -> None:
+    """A probe's change grows 1.5x a step on the unstable half and shrinks on the other:
+    with a bound of 10 the unstable rows' returns stop after 5 steps (1.5^5 = 7.6), the
+    stable rows' run all 15, and the rollout keeps the draws it has without the probe."""
+    starts = torch.cat([torch.ones(32, 1), -torch.ones(32, 1)])
+    runs = {}
+    for growth in (None, 10.0):
+        torch.manual_seed(0)
+        agent = ActorCritic(ActorConfig(horizon=15, gradient_growth=growth, hidden=32), 1, 1,
+                            torch.device("cpu"))  # fmt: skip
+        model = HalfUnstableModel(1, None)
+        moved = agent.probe(model, starts)
+        imagined = agent.imagine(model, starts)
+        runs[growth] = (imagined, agent.gradient_cut(imagined, moved), torch.rand(1))
+    (plain, no_cut, after), (probed, cut, after_probe) = runs[None], runs[10.0]
+    assert no_cut is None
+    torch.testing.assert_close(probed.latents, plain.latents)  # the same draws
+    torch.testing.assert_close(after_probe, after)
+    assert cut[:32].tolist() == [5.0] * 32 and cut[32:].tolist() == [15.0] * 32
+
+    torch.manual_seed(0)
+    agent = ActorCritic(ActorConfig(horizon=15, gradient_growth=10.0, hidden=32), 1, 1,
+                        torch.device("cpu"))  # fmt: skip
+    figures = agent.update(HalfUnstableModel(1, None), starts)
+    assert float(figures["actor/gradient_steps"]) == pytest.approx(10.0)
 
 
 def _in_units(episodes: Episodes, scale: np.ndarray) -> Episodes:
