@@ -22,6 +22,7 @@ model:
     episodic: auto         # a termination head when random episodes end early
 actor:
   horizon: 15
+  gradient_growth: 10      # each row's actor gradient stops where the model's path grew 10x
   use_value: true
   return_lambda: 0.95
   discount: auto           # TD-MPC2's rule from the episode length
