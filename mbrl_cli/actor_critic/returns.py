@@ -39,7 +39,7 @@ def truncated_returns(
     last = torch.zeros_like(rewards[0])
     for t in reversed(range(rewards.shape[0])):
         if cut is not None:
-            last = torch.where(cut <= t + 1, torch.zeros_like(last), last)
+            last = torch.where(cut <= t + 1, 0.0, last)
         last = rewards[t] + discount * continues[t] * last
         returns[t] = last
     return returns
