@@ -48,13 +48,15 @@ class KnownModel(WorldModel):
 
     kind = "known"
 
-    def __init__(self, dim: int, reward_fn, value_fn=None, step: float = 0.5) -> None:
+    def __init__(self, dim: int, reward_fn, value_fn=None, step: float = 0.5, q_fn=None) -> None:
         super().__init__()
         self.latent_dim = self.action_dim = dim
         self.step = step
         self.reward_fn = reward_fn
         self.value_fn = value_fn
+        self.q_fn = q_fn
         self.has_value = value_fn is not None
+        self.has_action_value = q_fn is not None
         self._anchor = torch.nn.Parameter(torch.zeros(()))  # gives the model a device
 
     def initial_latent(self, obs: torch.Tensor) -> torch.Tensor:
@@ -66,6 +68,9 @@ class KnownModel(WorldModel):
 
     def value(self, latent):
         return self.value_fn(latent)
+
+    def action_value(self, latent, action):
+        return self.q_fn(latent, action)
 
     def loss(self, batch):
         return self._anchor * 0.0, {}

@@ -203,6 +203,72 @@ def test_value_sees_the_reward_past_the_horizon() -> None:
     assert _run_closed_loop(model, use_value=False) < 1.0
 
 
+class _EndingModel(KnownModel):
+    """The known system with a continue head: the episode goes on with probability
+    exp(-|x|), so a plan's later steps count less the further it strays."""
+
+    has_continue = True
+
+    def continue_prob(self, latent: torch.Tensor) -> torch.Tensor:
+        return torch.exp(-latent.abs().sum(-1))
+
+
+@pytest.mark.parametrize("ends", [False, True])
+def test_every_step_scores_are_the_mean_of_the_n_step_estimates(ends: bool) -> None:
+    """value_at=every_step: a plan's score is the mean over k < H of R_<k + g^k c_k
+    Q(z_k, a_k) and the end's R_H + g^H c_H V(z_H), c_k the chance it is still going."""
+    torch.manual_seed(0)
+    value = lambda x: -(x**2).sum(-1)  # noqa: E731
+    q = lambda x, u: -((x + u) ** 2).sum(-1) + 0.5  # noqa: E731
+    model = (_EndingModel if ends else KnownModel)(2, quadratic_reward, value, q_fn=q)
+    start, actions, gamma = torch.tensor([0.4, -0.3]), torch.rand(4, 6, 2) * 2 - 1, 0.9
+    scorer = TrajectoryScorer(model, gamma, model.value, True, value_at="every_step")
+    estimates, x, rewards, alive = [], start.expand(6, 2), torch.zeros(6), torch.ones(6)
+    for k in range(4):
+        estimates.append(rewards + gamma**k * alive * q(x, actions[k]))
+        x, r = model.imagine_step(x, actions[k])
+        rewards = rewards + gamma**k * alive * r
+        alive = alive * model.continue_prob(x)
+    estimates.append(rewards + gamma**4 * alive * value(x))
+    scored = scorer(start, actions)
+    torch.testing.assert_close(scored.total, torch.stack(estimates).mean(0))
+    torch.testing.assert_close(scored.rewards, rewards)
+    end = TrajectoryScorer(model, gamma, model.value, True)(start, actions)
+    torch.testing.assert_close(end.total, estimates[-1])  # the default: the end's alone
+
+
+def test_every_step_planning_finds_the_optimum_of_its_score() -> None:
+    """The planner searches the mixed score as it does the end one: its plan matches the
+    score's known optimum (found by gradient descent on the actions)."""
+    torch.manual_seed(0)
+    q = lambda x, u: quadratic_reward(x + 0.5 * u, u)  # noqa: E731 (the one-step return)
+    model = KnownModel(2, quadratic_reward, lambda x: torch.zeros(x.shape[0]), q_fn=q)
+    scorer = TrajectoryScorer(model, 1.0, model.value, True, value_at="every_step")
+    start = torch.zeros(2)
+    actions = torch.zeros(3, 1, 2, requires_grad=True)
+    optimizer = torch.optim.LBFGS([actions], max_iter=200, line_search_fn="strong_wolfe")
+
+    def closure():
+        optimizer.zero_grad()
+        loss = -scorer(start, actions).total.sum()
+        loss.backward()
+        return loss
+
+    optimizer.step(closure)
+    best = actions[0, 0].detach()
+    cfg = PlanConfig(method="mppi", horizon=3, iterations=12, samples=512, elites=32,
+                     policy_samples=0, discount=1.0, min_std=0.01,
+                     value_at="every_step")  # fmt: skip
+    plan = Planner(cfg, scorer, None, 2).plan(start)
+    torch.testing.assert_close(plan.actions[0], best, atol=0.05, rtol=0)
+
+
+def test_every_step_needs_a_model_with_an_action_value() -> None:
+    model = KnownModel(1, quadratic_reward, lambda x: -(x**2).sum(-1))
+    with pytest.raises(ValueError, match="Q"):
+        TrajectoryScorer(model, 0.99, model.value, True, value_at="every_step")
+
+
 def test_planner_without_value_is_rejected_when_value_asked() -> None:
     with pytest.raises(ValueError, match="use_value"):
         TrajectoryScorer(KnownModel(1, quadratic_reward), 0.99, None, use_value=True)

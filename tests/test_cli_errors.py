@@ -40,6 +40,8 @@ from tests.conftest import running_runs
         (["collect", "quickstart"], "collect.policy=planner needs a model"),
         (["run", "pendulum-pets", "plan.use_value=true"], "plan.use_value"),
         (["run", "quickstart", "plan.elites=999"], "plan.elites"),
+        (["run", "pendulum-pets", "plan.value_at=every_step"], "plan.value_at=every_step"),
+        (["run", "tdmpc", "plan.value_at=every_step", "plan.use_value=false"], "plan.use_value"),
         (["run", "quickstart", "device=tpu"], "device"),
         (["run", "quickstart", "loop.stop_at_target=true"], "evaluate.in_loop"),
         (["run", "quickstart", "model.goal_relabel=0.8"], "model.goal_relabel needs a goal task"),

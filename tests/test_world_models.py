@@ -152,6 +152,26 @@ def test_tdmpc_td_targets_stay_within_what_the_rewards_allow() -> None:
     assert parts["value_loss"] <= float(np.log1p(-lowest)) ** 2
 
 
+@pytest.mark.parametrize("bins", [0, 101])
+def test_tdmpc_action_value_is_the_mean_of_its_first_two_q_heads(bins: int) -> None:
+    """The planner's in-horizon estimates run two Q heads, not five: the same numbers the
+    whole ensemble gives for those heads, and at the prior's action near the value."""
+    torch.manual_seed(0)
+    cfg = ModelConfig(kind="tdmpc", hidden=32, latent_dim=16, tdmpc={"bins": bins})
+    spec = linear_spec()
+    model = ModelCheckpoint.fresh(cfg, spec, CPU).model.eval()
+    with torch.no_grad():
+        for layer in model.q.layers:  # heads that differ (a zeroed last layer would not)
+            layer.weight.normal_(0, 0.5)
+        z = model.initial_latent(torch.randn(7, *spec.obs_shape))
+        a = torch.rand(7, spec.action_dim) * 2 - 1
+        every_head = model._q_all(z, a)
+        torch.testing.assert_close(model.action_value(z, a), every_head[:2].mean(0))
+        assert not torch.allclose(every_head[:2].mean(0), every_head.mean(0))
+        prior = model.policy_prior(z, sample=False)
+        torch.testing.assert_close(model._q_all(z, prior).mean(0), model.value(z))
+
+
 def test_lambda_returns_span_one_step_targets_to_the_windows_real_rewards() -> None:
     """lam = 0: r + d V'; lam = 1: the window's discounted rewards, then V of its last next
     state once; an episode that ends in the window's last step bootstraps nothing."""

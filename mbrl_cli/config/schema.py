@@ -264,6 +264,15 @@ class PlanConfig(Section):
     method: Literal["mppi", "cem"] = Field("mppi", description="Sampling-based planner.")
     horizon: int = Field(3, ge=1, le=100, description="Planning horizon H (TD-MPC2: 3).")
     use_value: bool = Field(True, description="Add gamma^H V(z_H) to each plan's score.")
+    value_at: Literal["end", "every_step"] = Field(
+        "end",
+        description="end: a plan's score is its discounted predicted rewards plus "
+        "gamma^H V(z_H). every_step: the mean of its H+1 n-step estimates, R_<k + "
+        "gamma^k Q(z_k, a_k) for k < H and the end's, down to Q(z_0, a_0) at the real "
+        "state, so a plan leans less on the model's far steps and the value's lag (needs "
+        "a model with a learned Q(z, a): model.kind=tdmpc, whose estimates are the mean of "
+        "two Q heads; one more batched call, 1.7x the time of an InvertedPendulum plan).",
+    )
     iterations: int = Field(
         6, ge=1, le=50, description="Refits of the sampling distribution per action."
     )
@@ -308,6 +317,8 @@ class PlanConfig(Section):
                 "plan.particles > 1 needs plan.policy_samples: 0 (the prior's actions would "
                 "differ between the copies of a candidate)"
             )
+        if self.value_at == "every_step" and not self.use_value:
+            raise ValueError("plan.value_at=every_step needs plan.use_value=true")
         if self.min_std > self.max_std:
             raise ValueError(
                 f"plan.min_std ({self.min_std}) must not exceed plan.max_std ({self.max_std})"

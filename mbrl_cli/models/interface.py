@@ -22,6 +22,7 @@ class WorldModel(nn.Module, ABC):
     latent_dim: int
     action_dim: int
     has_value: bool = False
+    has_action_value: bool = False  # whether `action_value` Q(z, a) is learned
     has_policy_prior: bool = False
     has_decoder: bool = False
     has_continue: bool = False  # whether continue_prob is learned (else always 1)
@@ -71,6 +72,10 @@ class WorldModel(nn.Module, ABC):
     def value(self, latent: Tensor) -> Tensor:
         """Learned value of a latent, for kinds that have one (`has_value`)."""
         raise TypeError(f"the {self.kind} world model has no value function")
+
+    def action_value(self, latent: Tensor, action: Tensor) -> Tensor:
+        """Learned value of taking `action` in a latent (`has_action_value`)."""
+        raise TypeError(f"the {self.kind} world model has no action value")
 
     def policy_prior(self, latent: Tensor, *, sample: bool = True) -> Tensor:
         """Actions in [-1, 1] from the model's own policy (`has_policy_prior`)."""

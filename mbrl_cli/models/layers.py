@@ -83,11 +83,14 @@ class EnsembleLinear(nn.Module):
         sigma = torch.einsum("eo,eio,ei->e", u.detach(), w, v)
         return w / sigma.clamp_min(1e-6)[:, None, None]
 
-    def forward(self, x: Tensor, frozen: bool = False) -> Tensor:
-        """`frozen`: detached weights, so gradients reach the input only."""
+    def forward(self, x: Tensor, frozen: bool = False, members: int | None = None) -> Tensor:
+        """`frozen`: detached weights, so gradients reach the input only. `members`: the
+        first that many members only (x [members, B, in])."""
         bias, weight = self.bias, self.effective_weight()
         if frozen:
             bias, weight = bias.detach(), weight.detach()
+        if members is not None:
+            bias, weight = bias[:members], weight[:members]
         return torch.baddbmm(bias, x, weight)
 
 
@@ -115,14 +118,15 @@ class EnsembleMLP(nn.Module):
             nn.Parameter(torch.zeros(members, 1, width)) for width in (hidden if norm else [])
         )
 
-    def forward(self, x: Tensor, frozen: bool = False) -> Tensor:
+    def forward(self, x: Tensor, frozen: bool = False, members: int | None = None) -> Tensor:
         """`frozen` runs on detached weights: gradients reach the input only (a critic
-        that an actor climbs without moving it)."""
+        that an actor climbs without moving it). `members`: run the first that many only,
+        x [members, B, in] (a cheaper estimate where the full ensemble's is not needed)."""
         for i, layer in enumerate(self.layers):
-            x = layer(x, frozen)
+            x = layer(x, frozen, members)
             if i < len(self.layers) - 1:
                 if self.norm_weight:
-                    weight, bias = self.norm_weight[i], self.norm_bias[i]
+                    weight, bias = self.norm_weight[i][:members], self.norm_bias[i][:members]
                     if frozen:
                         weight, bias = weight.detach(), bias.detach()
                     x = torch.addcmul(bias, F.layer_norm(x, x.shape[-1:]), weight)

@@ -70,6 +70,7 @@ def lambda_returns(rewards: Tensor, next_values: Tensor, discounts: Tensor, lam:
 class TDMPCModel(WorldModel):
     kind = "tdmpc"
     has_value = True
+    has_action_value = True
     has_policy_prior = True
     # A window must lie inside its episode, so without padding a termination is only ever
     # at a window's last step: Q of the encoded state before a fall never sees its target,
@@ -132,12 +133,14 @@ class TDMPCModel(WorldModel):
 
     # -- pieces ---------------------------------------------------------------------
     def _q_out(
-        self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False
-    ) -> Tensor:
-        """The Q heads' outputs, [num_q, B, 1] or (`bins`) [num_q, B, bins] logits."""
+        self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False,
+        heads: int | None = None,
+    ) -> Tensor:  # fmt: skip
+        """The Q heads' outputs, [num_q, B, 1] or (`bins`) [num_q, B, bins] logits (the
+        first `heads` of them only, where given)."""
         x = torch.cat([z, a], dim=-1)
         net = net or self.q
-        return net(x.expand(self.cfg.tdmpc.num_q, *x.shape), frozen=frozen)
+        return net(x.expand(heads or self.cfg.tdmpc.num_q, *x.shape), frozen, heads)
 
     def _symlog_value(self, out: Tensor) -> Tensor:
         """A head's outputs [..., 1 or bins] -> its prediction in symlog space [...]."""
@@ -203,6 +206,12 @@ class TDMPCModel(WorldModel):
     def value(self, latent: Tensor) -> Tensor:
         action, _ = self._pi(latent, sample=False)
         return self._q_all(latent, action).mean(0)
+
+    def action_value(self, latent: Tensor, action: Tensor) -> Tensor:
+        """The mean of the first two Q heads, as TD-MPC2 plans on the mean of two: a
+        plan's H in-horizon estimates (`plan.value_at=every_step`) then cost the model
+        two heads at each step, not all of them."""
+        return symexp(self._symlog_value(self._q_out(latent, action, heads=2))).mean(0)
 
     def policy_prior(self, latent: Tensor, *, sample: bool = True) -> Tensor:
         return self._pi(latent, sample)[0]

@@ -74,12 +74,19 @@ def check_acting(config: RunConfig, stages: Iterable[str], inputs: Iterable[str]
         if need is not None and need not in available:
             raise UserError(f"{address}={name} needs a {need} (--{need} or a stage that makes one)")
     planning = "plan" in stages or "planner" in (config.collect.policy, config.evaluate.policy)
-    needs_critic = not check_model_kind(config).has_value and "actor" not in available
+    kind = check_model_kind(config)
+    needs_critic = not kind.has_value and "actor" not in available
     if planning and config.plan.use_value and needs_critic:
         with_value = sorted(k for k, c in MODEL_KINDS.items() if c.has_value)
         raise UserError(
             f"plan.use_value=true needs a value: model.kind={' or '.join(with_value)}, or a "
             "critic from train-actor (or --actor); else set plan.use_value=false"
+        )
+    if planning and config.plan.value_at == "every_step" and not kind.has_action_value:
+        with_q = sorted(k for k, c in MODEL_KINDS.items() if c.has_action_value)
+        raise UserError(
+            f"plan.value_at=every_step needs a learned Q(z, a): model.kind={' or '.join(with_q)}"
+            f" (model.kind is {config.model.kind}); else set plan.value_at=end"
         )
 
 

@@ -3,7 +3,8 @@
 The planner sees the world model only through a `TrajectoryScorer`: every candidate
 is rolled forward in one batched model call per horizon step (no Python loop over
 samples), and scored by its discounted predicted rewards, plus gamma^H V(z_H) when the
-value is on. MPPI (TD-MPC2) refits a Gaussian to the elites weighted by
+value is on (or, `value_at=every_step`, by the mean of its n-step estimates, each
+ending on Q(z_k, a_k)). MPPI (TD-MPC2) refits a Gaussian to the elites weighted by
 exp(temperature * (score - max)) and acts on its mean (or on one elite drawn with those
 weights); CEM refits it to the elites' plain mean and std and acts on the best sequence.
 """
@@ -46,13 +47,19 @@ class TrajectoryScorer:
     """Imagined return of many action sequences from one latent, in batched model calls."""
 
     def __init__(self, model: WorldModel, discount: float, value: ValueFn | None,
-                 use_value: bool, particles: int = 1) -> None:  # fmt: skip
+                 use_value: bool, particles: int = 1, value_at: str = "end") -> None:  # fmt: skip
         if use_value and value is None:
             raise ValueError("use_value needs a model with a value or a critic")
+        if value_at == "every_step" and not (use_value and model.has_action_value):
+            raise ValueError(
+                f"value_at=every_step needs use_value and a model with Q(z, a) (tdmpc), "
+                f"not the {model.kind} model"
+            )
         self.model = model
         self.discount = discount
         self.value = value if use_value else None
         self.particles = particles
+        self.every_step = value_at == "every_step"
 
     def __call__(self, latent: Tensor, actions: Tensor, keep_latents: bool = False) -> Scored:
         """latent [D], actions [H, N, A] -> scores [N] (and latents [N, H+1, D])."""
@@ -115,8 +122,12 @@ class TrajectoryScorer:
         alive = torch.ones(batch * count, device=latents.device)
         path = [z] if keep_latents else None
         ends = self.model.has_continue  # skip the all-ones product for models without the head
+        steps: list[tuple[Tensor, Tensor, Tensor, Tensor]] = []  # z_k, a_k, R_<k, alive_k
         for t in range(horizon):
-            z, reward = self.model.imagine_step(z, action_at(t, z))
+            action = action_at(t, z)
+            if self.every_step:
+                steps.append((z, action, rewards, alive))
+            z, reward = self.model.imagine_step(z, action)
             rewards = rewards + (self.discount**t) * (alive * reward if ends else reward)
             if ends:
                 alive = alive * self.model.continue_prob(z)
@@ -125,10 +136,27 @@ class TrajectoryScorer:
         total = rewards
         if self.value is not None:
             total = rewards + (self.discount**horizon) * alive * self.value(z)
+            if self.every_step:
+                total = self._mean_of_estimates(steps, total)
         kept = None
         if path is not None:
             kept = torch.stack(path, 1).reshape(batch, count, horizon + 1, -1)
         return Scored(total.reshape(batch, count), rewards.reshape(batch, count), kept)
+
+    def _mean_of_estimates(
+        self, steps: list[tuple[Tensor, Tensor, Tensor, Tensor]], end: Tensor
+    ) -> Tensor:
+        """The mean of the n-step estimates R_<k + gamma^k Q(z_k, a_k), k < H, and the end's
+        estimate: the Q of every step in one batched call. Where a learned value lags or
+        the model drifts, the short estimates (Q(z_0, a_0) is at the real state) keep a
+        plan from being chosen for what its far steps alone promise."""
+        latents, actions, before, alive = (torch.stack(part) for part in zip(*steps, strict=True))
+        horizon, rows = before.shape
+        q = self.model.action_value(latents.flatten(0, 1), actions.flatten(0, 1))
+        powers = torch.arange(horizon, device=end.device, dtype=end.dtype)
+        discounts = (self.discount**powers)[:, None]
+        estimates = before + discounts * alive * q.view(horizon, rows)
+        return (estimates.sum(0) + end) / (horizon + 1)
 
 
 class Planner:

@@ -47,7 +47,7 @@ def make_policy(
         try:
             return PlanningPolicy(model.model, plan, actor, rng, noise)
         except ValueError as exc:
-            raise UserError(f"plan.use_value: {exc}") from None
+            raise UserError(f"plan: {exc}") from None
     if name == "actor":
         from mbrl_cli.policies.latent import ActorPolicy
 

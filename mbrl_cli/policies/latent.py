@@ -90,7 +90,9 @@ class PlanningPolicy:
             prior = model.policy_prior
         elif actor is not None:
             prior = lambda z: actor.agent.act(model, z)[0]  # noqa: E731
-        scorer = TrajectoryScorer(model, cfg.discount, value, cfg.use_value, cfg.particles)
+        scorer = TrajectoryScorer(
+            model, cfg.discount, value, cfg.use_value, cfg.particles, cfg.value_at
+        )
         # Decisions are not held up by scoring MPPI's chosen plan: `_score_pending` scores
         # them together before anyone reads the imagined returns (the model is the same).
         self.planner = Planner(cfg, scorer, prior, model.action_dim, score_chosen=False)
