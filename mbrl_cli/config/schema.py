@@ -164,6 +164,13 @@ class TDMPCModelConfig(Section):
         "first fit's data (then fixed), so features on different scales weigh alike in the "
         "encoder.",
     )
+    squash_obs: bool = Field(
+        False,
+        description="State observations: the symlog of each (standardized) feature, as "
+        "DreamerV3 feeds vectors, so a feature far off the spread the first fit saw (a cart "
+        "driven where random actions never took it) grows logarithmically and cannot "
+        "swamp the others in the encoder.",
+    )
     pixel_encoder: Literal["spatial", "dense"] = Field(
         "spatial",
         description="Pixels: 'spatial' = TD-MPC2's encoder, whose last conv features are the "

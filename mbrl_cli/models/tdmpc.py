@@ -120,6 +120,7 @@ class TDMPCModel(WorldModel):
         self.register_buffer("reward_high", torch.tensor(float("-inf")))
         # Observation standardizer (state obs, `normalize_obs`), fixed by the first fit.
         self.normalize_obs = tc.normalize_obs and not self.pixels
+        self.squash_obs = tc.squash_obs and not self.pixels
         obs_dim = 0 if self.pixels else spec.obs_shape[0]
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
         self.register_buffer("obs_std", torch.ones(obs_dim))
@@ -188,6 +189,8 @@ class TDMPCModel(WorldModel):
         obs = obs.float()
         if self.normalize_obs:
             obs = (obs - self.obs_mean) / self.obs_std
+        if self.squash_obs:
+            obs = symlog(obs)
         return self.encoder(obs)
 
     # -- the world-model interface --------------------------------------------------
