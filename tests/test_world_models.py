@@ -222,6 +222,22 @@ def test_tdmpc_normalized_obs_learn_rewards_of_a_tiny_feature() -> None:
     assert errors[True] < 0.5 * errors[False], errors
 
 
+def test_tdmpc_squashed_obs_reach_the_encoder_as_symlogs_of_the_standardized_features() -> None:
+    """With `squash_obs`, a feature 20 stds off the first fit's spread reaches the encoder as
+    symlog(20) = 3.04, not 20, beside a feature at 1 std (0.69)."""
+    torch.manual_seed(0)
+    cfg = ModelConfig(kind="tdmpc", hidden=32, latent_dim=16,
+                      tdmpc={"normalize_obs": True, "squash_obs": True})  # fmt: skip
+    model = ModelCheckpoint.fresh(cfg, linear_spec(), CPU).model.eval()
+    model.prepare_fit(linear_episodes(10, 20))
+    seen: list[torch.Tensor] = []
+    model.encoder.register_forward_pre_hook(lambda module, args: seen.append(args[0]))
+    obs = (model.obs_mean + model.obs_std * torch.tensor([20.0, 1.0]))[None]
+    with torch.no_grad():
+        model.initial_latent(obs)
+    torch.testing.assert_close(seen[0], torch.log1p(torch.tensor([[20.0, 1.0]])))
+
+
 def test_end_windows_are_oversampled() -> None:
     episodes = walled_episodes(40)
     sampler = SequenceSampler(episodes, 3, CPU, end_fraction=0.25)
