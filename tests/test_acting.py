@@ -23,11 +23,14 @@ def quadratic_reward(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     return -((x - GOAL) ** 2).sum(-1) - 0.1 * (u**2).sum(-1)
 
 
-def _optimum(model: KnownModel, start: torch.Tensor, horizon: int) -> tuple[torch.Tensor, float]:
-    """The known optimum of the quadratic cost, by gradient descent on the actions."""
+def _optimum(
+    model: KnownModel, start: torch.Tensor, horizon: int, scorer: TrajectoryScorer | None = None
+) -> tuple[torch.Tensor, float]:
+    """The known optimum of a scorer (by default the quadratic cost's undiscounted reward
+    sum), by gradient descent on the actions."""
     actions = torch.zeros(horizon, 1, model.action_dim, requires_grad=True)
     optimizer = torch.optim.LBFGS([actions], max_iter=200, line_search_fn="strong_wolfe")
-    scorer = TrajectoryScorer(model, 1.0, None, use_value=False)
+    scorer = scorer or TrajectoryScorer(model, 1.0, None, use_value=False)
 
     def closure():
         optimizer.zero_grad()
@@ -245,22 +248,12 @@ def test_every_step_planning_finds_the_optimum_of_its_score() -> None:
     model = KnownModel(2, quadratic_reward, lambda x: torch.zeros(x.shape[0]), q_fn=q)
     scorer = TrajectoryScorer(model, 1.0, model.value, True, value_at="every_step")
     start = torch.zeros(2)
-    actions = torch.zeros(3, 1, 2, requires_grad=True)
-    optimizer = torch.optim.LBFGS([actions], max_iter=200, line_search_fn="strong_wolfe")
-
-    def closure():
-        optimizer.zero_grad()
-        loss = -scorer(start, actions).total.sum()
-        loss.backward()
-        return loss
-
-    optimizer.step(closure)
-    best = actions[0, 0].detach()
+    best, _ = _optimum(model, start, 3, scorer)
     cfg = PlanConfig(method="mppi", horizon=3, iterations=12, samples=512, elites=32,
                      policy_samples=0, discount=1.0, min_std=0.01,
                      value_at="every_step")  # fmt: skip
     plan = Planner(cfg, scorer, None, 2).plan(start)
-    torch.testing.assert_close(plan.actions[0], best, atol=0.05, rtol=0)
+    torch.testing.assert_close(plan.actions[0], best[0], atol=0.05, rtol=0)
 
 
 def test_every_step_needs_a_model_with_an_action_value() -> None:
