@@ -155,15 +155,17 @@ class TDMPCModel(WorldModel):
         return (out[..., 0] - target) ** 2
 
     def _q_raw(
-        self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False
-    ) -> Tensor:
+        self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False,
+        heads: int | None = None,
+    ) -> Tensor:  # fmt: skip
         """Q heads in symlog space, [num_q, B]: returns of any scale regress alike."""
-        return self._symlog_value(self._q_out(z, a, net, frozen))
+        return self._symlog_value(self._q_out(z, a, net, frozen, heads))
 
     def _q_all(
-        self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False
-    ) -> Tensor:
-        return symexp(self._q_raw(z, a, net, frozen))
+        self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False,
+        heads: int | None = None,
+    ) -> Tensor:  # fmt: skip
+        return symexp(self._q_raw(z, a, net, frozen, heads))
 
     def _pi(self, z: Tensor, sample: bool) -> tuple[Tensor, Tensor]:
         return squashed_gaussian(self.pi(z), sample)
@@ -214,7 +216,7 @@ class TDMPCModel(WorldModel):
         """The mean of the first two Q heads, as TD-MPC2 plans on the mean of two: a
         plan's H in-horizon estimates (`plan.value_at=every_step`) then cost the model
         two heads at each step, not all of them."""
-        return symexp(self._symlog_value(self._q_out(latent, action, heads=2))).mean(0)
+        return self._q_all(latent, action, heads=2).mean(0)
 
     def policy_prior(self, latent: Tensor, *, sample: bool = True) -> Tensor:
         return self._pi(latent, sample)[0]

@@ -155,7 +155,8 @@ class TrajectoryScorer:
         q = self.model.action_value(latents.flatten(0, 1), actions.flatten(0, 1))
         powers = torch.arange(horizon, device=end.device, dtype=end.dtype)
         discounts = (self.discount**powers)[:, None]
-        estimates = before + discounts * alive * q.view(horizon, rows)
+        q = q.view(horizon, rows)
+        estimates = before + discounts * (alive * q if self.model.has_continue else q)
         return (estimates.sum(0) + end) / (horizon + 1)
 
 
