@@ -64,6 +64,25 @@ def test_return_floor_auto_is_on_where_random_episodes_end(env_id, floored) -> N
     assert {d.address: d.value for d in derived}["model.tdmpc.return_floor"] is floored
 
 
+@pytest.mark.parametrize(
+    ("preset", "env_id", "extra", "value_at"),
+    [
+        ("tdmpc", "InvertedPendulum-v5", [], "every_step"),
+        ("tdmpc", "Pendulum-v1", [], "end"),
+        ("tdmpc", "InvertedPendulum-v5", ["plan.use_value=false"], "end"),
+        ("pets", "InvertedPendulum-v5", [], "end"),  # an mlp ensemble has no Q(z, a)
+    ],
+)
+def test_value_at_auto_takes_every_step_estimate_where_a_tdmpc_task_ends(
+    preset, env_id, extra, value_at
+) -> None:
+    config, derived = resolve_task_config(
+        preset, [f"env.id={env_id}", "plan.value_at=auto", *extra]
+    )
+    assert config.plan.value_at == value_at
+    assert {d.address: d.value for d in derived}["plan.value_at"] == value_at
+
+
 @pytest.mark.parametrize("preset", ["pets", "dreamer"])
 @pytest.mark.parametrize(
     ("env_id", "ends"), [("InvertedPendulum-v5", True), ("Pendulum-v1", False)]

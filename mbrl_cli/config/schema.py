@@ -278,7 +278,8 @@ class PlanConfig(Section):
         "gamma^k Q(z_k, a_k) for k < H and the end's, down to Q(z_0, a_0) at the real "
         "state, so a plan leans less on the model's far steps and the value's lag (needs "
         "a model with a learned Q(z, a): model.kind=tdmpc, whose estimates are the mean of "
-        "two Q heads; one more batched call, 1.7x the time of an InvertedPendulum plan).",
+        "two Q heads; one more batched call, 1.7x the time of an InvertedPendulum plan). "
+        "auto: every_step for a tdmpc model where the task's episodes can end, else end.",
     )
     iterations: int = Field(
         6, ge=1, le=50, description="Refits of the sampling distribution per action."

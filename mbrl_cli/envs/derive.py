@@ -86,6 +86,20 @@ def _episodic(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
     return facts.terminates, f"random episodes {seen} before the time limit"
 
 
+def _value_at(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
+    """Where episodes end, the value at a plan's end over-rates states just short of an end
+    (InvertedPendulum's cart at the rail's end); the mean of the n-step estimates leans on
+    Q near the real state. Measured on that task only, so the others plan as they were."""
+    kind = (tree.get("model") or {}).get("kind")
+    if kind != "tdmpc":
+        return "end", "no Q(z, a) in a model of this kind"
+    if (tree.get("plan") or {}).get("use_value") is False:
+        return "end", "the value is off"
+    if facts.terminates:
+        return "every_step", "random episodes ended before the time limit"
+    return "end", "random episodes never ended before the time limit"
+
+
 def _normalize_obs(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
     wide = facts.spread_ratio > SPREAD_RATIO
     verdict = "over" if wide else "within"
@@ -119,6 +133,7 @@ RULES: dict[str, Callable[[TaskFacts, dict[str, Any]], tuple[Any, str]]] = {
     "env.frame_stack": _frame_stack,
     "model.discount": _discount,
     "plan.discount": _plan_discount,
+    "plan.value_at": _value_at,
     "actor.discount": _discount,
     "model.tdmpc.episodic": _episodic,
     "model.mlp.episodic": _episodic,
