@@ -38,6 +38,9 @@ plan:
   method: mppi
   horizon: 5
   use_value: true
+  value_at: auto           # where episodes end, the mean of the n-step estimates (Q at every
+                           # step): InvertedPendulum held 950 on 4 of 5 seeds, 2 of 5 with
+                           # the end's value alone (benchmarks/measurements/)
   iterations: 4
   samples: 256
   elites: 32

@@ -31,9 +31,10 @@ def test_the_action_repeat_rule_controls_at_about_25_hz(raw_dt, repeat) -> None:
     [
         ("Pendulum-v1", {"env.action_repeat": 1, "model.discount": 0.975,
                          "model.tdmpc.episodic": False, "model.goal_relabel": 0.0,
-                         "model.tdmpc.normalize_obs": False}),
+                         "model.tdmpc.normalize_obs": False, "plan.value_at": "end"}),
         ("InvertedPendulum-v5", {"model.discount": 0.995, "model.tdmpc.episodic": True,
-                                 "model.tdmpc.normalize_obs": True}),
+                                 "model.tdmpc.normalize_obs": True,
+                                 "plan.value_at": "every_step"}),
         ("Reacher-v5", {"env.action_repeat": 2, "model.discount": 0.95,
                         "model.tdmpc.episodic": False,
                         "model.tdmpc.normalize_obs": True}),  # joint speeds beside offsets
