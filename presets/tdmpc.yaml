@@ -40,7 +40,7 @@ plan:
   use_value: true
   value_at: auto           # where episodes end, the mean of the n-step estimates (Q at every
                            # step): InvertedPendulum held 950 on 4 of 5 seeds, 2 of 5 with
-                           # the end's value alone (benchmarks/measurements/)
+                           # the end's value alone (suite-tdmpc-invpendulum-value-every-step)
   iterations: 4
   samples: 256
   elites: 32
