@@ -74,7 +74,7 @@ def test_return_floor_auto_is_on_where_random_episodes_end(env_id, floored) -> N
         ("pets", "InvertedPendulum-v5", [], "end"),  # an mlp ensemble has no Q(z, a)
     ],
 )
-def test_value_at_auto_takes_every_step_estimate_where_a_tdmpc_task_ends(
+def test_value_at_auto_scores_every_step_where_a_tdmpc_task_ends(
     preset, env_id, extra, value_at
 ) -> None:
     config, derived = resolve_task_config(
