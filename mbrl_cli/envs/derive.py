@@ -90,14 +90,15 @@ def _value_at(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
     """Where episodes end, the value at a plan's end over-rates states just short of an end
     (InvertedPendulum's cart at the rail's end); the mean of the n-step estimates leans on
     Q near the real state. Measured on that task only, so the others plan as they were."""
-    kind = (tree.get("model") or {}).get("kind")
-    if kind != "tdmpc":
+    from mbrl_cli.models import MODEL_KINDS  # torch: only where this key is derived
+
+    kind = MODEL_KINDS.get((tree.get("model") or {}).get("kind"))
+    if kind is None or not kind.has_action_value:
         return "end", "no Q(z, a) in a model of this kind"
     if (tree.get("plan") or {}).get("use_value") is False:
         return "end", "the value is off"
-    if facts.terminates:
-        return "every_step", "random episodes ended before the time limit"
-    return "end", "random episodes never ended before the time limit"
+    ends, reason = _episodic(facts, tree)
+    return ("every_step" if ends else "end"), reason
 
 
 def _normalize_obs(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
