@@ -7,7 +7,13 @@ import json
 
 import pytest
 
-from mbrl_cli.envs.derive import RULES, TaskFacts, resolve_task_config, td_mpc2_discount
+from mbrl_cli.envs.derive import (
+    KINDS_WITH_ACTION_VALUE,
+    RULES,
+    TaskFacts,
+    resolve_task_config,
+    td_mpc2_discount,
+)
 from tests.conftest import TINY
 
 
@@ -82,6 +88,14 @@ def test_value_at_auto_scores_every_step_where_a_tdmpc_task_ends(
     )
     assert config.plan.value_at == value_at
     assert {d.address: d.value for d in derived}["plan.value_at"] == value_at
+
+
+def test_the_value_at_rule_names_every_model_kind_that_learns_q() -> None:
+    """The rule names kinds (envs sits below models); this keeps the names true."""
+    from mbrl_cli.models import MODEL_KINDS
+
+    with_q = {name for name, kind in MODEL_KINDS.items() if kind.has_action_value}
+    assert set(KINDS_WITH_ACTION_VALUE) == with_q
 
 
 @pytest.mark.parametrize("preset", ["pets", "dreamer"])

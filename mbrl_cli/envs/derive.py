@@ -34,6 +34,7 @@ SPREAD_RATIO = 10.0
 # measured with an action repeat of 2 (8x fewer steps than SAC); InvertedPendulum (0.04 s)
 # fell at once with 2 (docs/history.md). dm_control's 0.01-0.02 s steps get 4 and 2.
 CONTROL_PERIOD = 0.04
+KINDS_WITH_ACTION_VALUE = ("tdmpc",)  # model kinds that learn Q(z, a)
 
 
 @dataclass(frozen=True)
@@ -90,10 +91,9 @@ def _value_at(facts: TaskFacts, tree: dict[str, Any]) -> tuple[Any, str]:
     """Where episodes end, the value at a plan's end over-rates states just short of an end
     (InvertedPendulum's cart at the rail's end); the mean of the n-step estimates leans on
     Q near the real state. Measured on that task only, so the others plan as they were."""
-    from mbrl_cli.models import MODEL_KINDS  # torch: only where this key is derived
-
-    kind = MODEL_KINDS.get((tree.get("model") or {}).get("kind"))
-    if kind is None or not kind.has_action_value:
+    # By name: envs sits below models (tests/test_layers.py); a test holds this set equal to
+    # the kinds whose `has_action_value` is true.
+    if (tree.get("model") or {}).get("kind") not in KINDS_WITH_ACTION_VALUE:
         return "end", "no Q(z, a) in a model of this kind"
     if (tree.get("plan") or {}).get("use_value") is False:
         return "end", "the value is off"
