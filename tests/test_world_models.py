@@ -170,6 +170,9 @@ def test_tdmpc_action_value_is_the_mean_of_its_first_two_q_heads(bins: int) -> N
         assert not torch.allclose(every_head[:2].mean(0), every_head.mean(0))
         prior = model.policy_prior(z, sample=False)
         torch.testing.assert_close(model._q_all(z, prior).mean(0), model.value(z))
+        # TD targets run only the random pair of target heads they take the least of
+        pair = torch.tensor([3, 1])
+        torch.testing.assert_close(model._q_all(z, a, heads=pair), every_head[pair])
 
 
 def test_lambda_returns_span_one_step_targets_to_the_windows_real_rewards() -> None:

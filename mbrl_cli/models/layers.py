@@ -50,6 +50,16 @@ class SimNorm(nn.Module):
         return (groups / groups.sum(-2, keepdim=True)).reshape(*lead, dim)
 
 
+Members = int | Tensor | None  # all members, the first n, or these indices
+
+
+def some_members(stacked: Tensor, members: Members) -> Tensor:
+    """The rows of a per-member tensor [E, ...] that `members` names."""
+    if members is None:
+        return stacked
+    return stacked[:members] if isinstance(members, int) else stacked[members]
+
+
 class EnsembleLinear(nn.Module):
     """E independent linear layers applied as one batched matmul: input [E, B, in].
 
@@ -83,15 +93,13 @@ class EnsembleLinear(nn.Module):
         sigma = torch.einsum("eo,eio,ei->e", u.detach(), w, v)
         return w / sigma.clamp_min(1e-6)[:, None, None]
 
-    def forward(self, x: Tensor, frozen: bool = False, members: int | None = None) -> Tensor:
+    def forward(self, x: Tensor, frozen: bool = False, members: Members = None) -> Tensor:
         """`frozen`: detached weights, so gradients reach the input only. `members`: the
-        first that many members only (x [members, B, in])."""
+        first that many members only, or those indices (x [members, B, in])."""
         bias, weight = self.bias, self.effective_weight()
         if frozen:
             bias, weight = bias.detach(), weight.detach()
-        if members is not None:
-            bias, weight = bias[:members], weight[:members]
-        return torch.baddbmm(bias, x, weight)
+        return torch.baddbmm(some_members(bias, members), x, some_members(weight, members))
 
 
 class EnsembleMLP(nn.Module):
@@ -118,15 +126,16 @@ class EnsembleMLP(nn.Module):
             nn.Parameter(torch.zeros(members, 1, width)) for width in (hidden if norm else [])
         )
 
-    def forward(self, x: Tensor, frozen: bool = False, members: int | None = None) -> Tensor:
+    def forward(self, x: Tensor, frozen: bool = False, members: Members = None) -> Tensor:
         """`frozen` runs on detached weights: gradients reach the input only (a critic
         that an actor climbs without moving it). `members`: run the first that many only,
-        x [members, B, in] (a cheaper estimate where the full ensemble's is not needed)."""
+        or those indices, x [members, B, in] (where the full ensemble's is not needed)."""
         for i, layer in enumerate(self.layers):
             x = layer(x, frozen, members)
             if i < len(self.layers) - 1:
                 if self.norm_weight:
-                    weight, bias = self.norm_weight[i][:members], self.norm_bias[i][:members]
+                    weight = some_members(self.norm_weight[i], members)
+                    bias = some_members(self.norm_bias[i], members)
                     if frozen:
                         weight, bias = weight.detach(), bias.detach()
                     x = torch.addcmul(bias, F.layer_norm(x, x.shape[-1:]), weight)

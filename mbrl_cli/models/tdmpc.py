@@ -39,6 +39,7 @@ from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.layers import (
     ConvEncoder,
     EnsembleMLP,
+    Members,
     ShiftedConvEncoder,
     SimNorm,
     bin_values,
@@ -51,6 +52,14 @@ from mbrl_cli.models.layers import (
 )
 
 TERMINATION_COEF = 1.0  # TD-MPC2's weight of the termination loss
+
+
+def _per_step_mean(err: Tensor, steps: Tensor | None) -> Tensor:
+    """Errors [..., B, H] -> the mean of each step over the windows' real entries [H]."""
+    if steps is None:
+        return err.flatten(0, -2).mean(0)
+    mask = steps.expand_as(err)
+    return (err * mask).flatten(0, -2).sum(0) / mask.flatten(0, -2).sum(0).clamp_min(1.0)
 
 
 def lambda_returns(rewards: Tensor, next_values: Tensor, discounts: Tensor, lam: float) -> Tensor:
@@ -135,13 +144,15 @@ class TDMPCModel(WorldModel):
     # -- pieces ---------------------------------------------------------------------
     def _q_out(
         self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False,
-        heads: int | None = None,
+        heads: Members = None,
     ) -> Tensor:  # fmt: skip
         """The Q heads' outputs, [num_q, B, 1] or (`bins`) [num_q, B, bins] logits (the
-        first `heads` of them only, where given)."""
+        first `heads` of them only, or those indices, where given)."""
         x = torch.cat([z, a], dim=-1)
         net = net or self.q
-        return net(x.expand(heads or self.cfg.tdmpc.num_q, *x.shape), frozen, heads)
+        heads_run = self.cfg.tdmpc.num_q if heads is None else heads
+        count = heads_run if isinstance(heads_run, int) else len(heads_run)
+        return net(x.expand(count, *x.shape), frozen, heads)
 
     def _symlog_value(self, out: Tensor) -> Tensor:
         """A head's outputs [..., 1 or bins] -> its prediction in symlog space [...]."""
@@ -156,14 +167,14 @@ class TDMPCModel(WorldModel):
 
     def _q_raw(
         self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False,
-        heads: int | None = None,
+        heads: Members = None,
     ) -> Tensor:  # fmt: skip
         """Q heads in symlog space, [num_q, B]: returns of any scale regress alike."""
         return self._symlog_value(self._q_out(z, a, net, frozen, heads))
 
     def _q_all(
         self, z: Tensor, a: Tensor, net: EnsembleMLP | None = None, frozen: bool = False,
-        heads: int | None = None,
+        heads: Members = None,
     ) -> Tensor:  # fmt: skip
         return symexp(self._q_raw(z, a, net, frozen, heads))
 
@@ -236,38 +247,44 @@ class TDMPCModel(WorldModel):
                 0, obs.shape[:1] + (horizon,)
             )
             next_a, _ = self._pi(targets_z.flatten(0, 1), sample=True)
-            q_next = self._q_all(targets_z.flatten(0, 1), next_a, self.q_target)
-            pick = torch.randperm(tc.num_q, device=q_next.device)[:2]
-            v_next = q_next[pick].min(0).values.unflatten(0, (obs.shape[0], horizon))
+            # TD-MPC2's target: the least of a random pair of target heads (only those run)
+            pick = torch.randperm(tc.num_q, device=next_a.device)[:2]
+            q_next = self._q_all(targets_z.flatten(0, 1), next_a, self.q_target, heads=pick)
+            v_next = q_next.min(0).values.unflatten(0, (obs.shape[0], horizon))
             seen = rewards if steps is None else rewards[steps > 0]
             td_target = self._bounded(
                 lambda_returns(rewards, v_next, gamma * not_done, tc.td_lambda), seen
             )
             if "returns" in batch:  # the return observed to a termination bounds Q below
                 td_target = torch.fmax(td_target, batch["returns"])
+        # Only the dynamics step by step; the heads read every step's latent in one call each.
         z = self.initial_latent(obs[:, 0])
-        zs, consistency, reward_loss, value_loss, end_loss = [z], 0.0, 0.0, 0.0, 0.0
+        zs = [z]
         for t in range(horizon):
-            weight, real = tc.rho**t, None if steps is None else steps[:, t]
-            q_t = self._q_out(z, actions[:, t])
-            q_err = self._symlog_error(q_t, symlog(td_target[:, t]))  # [num_q, B]
-            value_loss = value_loss + weight * masked_mean(q_err, real)
-            x = torch.cat([z, actions[:, t]], dim=-1)
-            r_out = self.reward_head(x)
-            z = self.dynamics(x)
-            z_err, z_real = (z - targets_z[:, t]) ** 2, None if real is None else real[:, None]
-            consistency = consistency + weight * masked_mean(z_err, z_real)
-            reward_err = self._symlog_error(r_out, symlog(rewards[:, t]))
-            reward_loss = reward_loss + weight * masked_mean(reward_err, real)
-            if self.termination_head is not None:
-                end_logit = self.termination_head(z)[:, 0]
-                ended = batch["terminated"][:, t].float()
-                end_err = F.binary_cross_entropy_with_logits(end_logit, ended, reduction="none")
-                end_loss = end_loss + masked_mean(end_err, real)
+            z = self.dynamics(torch.cat([z, actions[:, t]], dim=-1))
             zs.append(z)
+        before = torch.stack(zs[:-1], 1)  # [B, H, D]: z_t, from which a_t is taken
+        after = torch.stack(zs[1:], 1)  # [B, H, D]: z_t+1 as the dynamics predict it
+        inputs = torch.cat([before, actions], dim=-1)
+        weights = tc.rho ** torch.arange(horizon, device=z.device, dtype=z.dtype)
+        q_out = self._q_out(before.flatten(0, 1), actions.flatten(0, 1)).unflatten(
+            1, before.shape[:2]
+        )
+        q_err = self._symlog_error(q_out, symlog(td_target))  # [num_q, B, H]
+        value_loss = (weights * _per_step_mean(q_err, steps)).sum()
+        z_err = ((after - targets_z) ** 2).mean(-1)  # [B, H]
+        consistency = (weights * _per_step_mean(z_err, steps)).sum()
+        reward_err = self._symlog_error(self.reward_head(inputs), symlog(rewards))
+        reward_loss = (weights * _per_step_mean(reward_err, steps)).sum()
+        end_loss = 0.0
+        if self.termination_head is not None:
+            end_logit = self.termination_head(after)[..., 0]
+            ended = batch["terminated"].float()
+            end_err = F.binary_cross_entropy_with_logits(end_logit, ended, reduction="none")
+            end_loss = _per_step_mean(end_err, steps).sum()
         # Policy prior: maximize Q (scaled by its running range) plus entropy, on detached
         # latents, through detached Q weights so only pi learns from this term.
-        pz = torch.stack(zs[:-1], 1).detach().flatten(0, 1)
+        pz = before.detach().flatten(0, 1)
         pi_a, log_prob = self._pi(pz, sample=True)
         q_pi = self._q_all(pz, pi_a, frozen=True).mean(0)
         real_pz = None if steps is None else steps.flatten()
