@@ -195,6 +195,15 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
     return (x * mask).sum() / mask.sum().clamp_min(1.0)
 
 
+def masked_step_means(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """`masked_mean` of each step: x [..., B, H] -> [H], over the real entries of each
+    (`mask` [B, H] broadcast over x)."""
+    if mask is None:
+        return x.flatten(0, -2).mean(0)
+    mask = mask.expand_as(x)
+    return (x * mask).flatten(0, -2).sum(0) / mask.flatten(0, -2).sum(0).clamp_min(1.0)
+
+
 def observation_mask(mask: torch.Tensor) -> torch.Tensor:
     """A padded window's transition mask [B, L] -> its observations that happened [B, L+1]
     (the first always did)."""

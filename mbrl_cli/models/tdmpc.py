@@ -33,7 +33,7 @@ from torch import Tensor, nn
 
 from mbrl_cli.config.schema import ModelConfig
 from mbrl_cli.data import Episodes
-from mbrl_cli.data.sequences import masked_mean
+from mbrl_cli.data.sequences import masked_mean, masked_step_means
 from mbrl_cli.envs import EnvSpec
 from mbrl_cli.models.interface import WorldModel
 from mbrl_cli.models.layers import (
@@ -52,14 +52,6 @@ from mbrl_cli.models.layers import (
 )
 
 TERMINATION_COEF = 1.0  # TD-MPC2's weight of the termination loss
-
-
-def _per_step_mean(err: Tensor, steps: Tensor | None) -> Tensor:
-    """Errors [..., B, H] -> the mean of each step over the windows' real entries [H]."""
-    if steps is None:
-        return err.flatten(0, -2).mean(0)
-    mask = steps.expand_as(err)
-    return (err * mask).flatten(0, -2).sum(0) / mask.flatten(0, -2).sum(0).clamp_min(1.0)
 
 
 def lambda_returns(rewards: Tensor, next_values: Tensor, discounts: Tensor, lam: float) -> Tensor:
@@ -271,17 +263,17 @@ class TDMPCModel(WorldModel):
             1, before.shape[:2]
         )
         q_err = self._symlog_error(q_out, symlog(td_target))  # [num_q, B, H]
-        value_loss = (weights * _per_step_mean(q_err, steps)).sum()
+        value_loss = (weights * masked_step_means(q_err, steps)).sum()
         z_err = ((after - targets_z) ** 2).mean(-1)  # [B, H]
-        consistency = (weights * _per_step_mean(z_err, steps)).sum()
+        consistency = (weights * masked_step_means(z_err, steps)).sum()
         reward_err = self._symlog_error(self.reward_head(inputs), symlog(rewards))
-        reward_loss = (weights * _per_step_mean(reward_err, steps)).sum()
+        reward_loss = (weights * masked_step_means(reward_err, steps)).sum()
         end_loss = 0.0
         if self.termination_head is not None:
             end_logit = self.termination_head(after)[..., 0]
             ended = batch["terminated"].float()
             end_err = F.binary_cross_entropy_with_logits(end_logit, ended, reduction="none")
-            end_loss = _per_step_mean(end_err, steps).sum()
+            end_loss = masked_step_means(end_err, steps).sum()
         # Policy prior: maximize Q (scaled by its running range) plus entropy, on detached
         # latents, through detached Q weights so only pi learns from this term.
         pz = before.detach().flatten(0, 1)
