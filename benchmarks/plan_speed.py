@@ -36,6 +36,7 @@ from sample_efficiency import _machine  # this folder, on sys.path when run as a
 from torch.utils.flop_counter import FlopCounterMode
 from world_models import matmul_gflops
 
+from mbrl_cli.allocator import keep_freed_memory
 from mbrl_cli.envs import make_env
 from mbrl_cli.envs.derive import resolve_task_config
 from mbrl_cli.models import build_model
@@ -113,8 +114,14 @@ def main() -> None:
         "--side-by-side", type=int, default=1, help="also time one decision for this many episodes"
     )
     parser.add_argument("--out", type=Path, help="also write the JSON here")
+    parser.add_argument(
+        "--return-freed-memory",
+        action="store_true",
+        help="leave glibc's malloc as it is, not as a run sets it (to compare)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    kept = not args.return_freed_memory and keep_freed_memory()
     rate = matmul_gflops(256, 512, 512, repeats=200)  # the planner's shape: 256 candidates
     presets = {}
     for name in args.presets.split(","):
@@ -123,6 +130,7 @@ def main() -> None:
         presets[name] = result
     report = {
         "threads": args.threads,
+        "freed_memory_kept": kept,
         "cpu": cpu_name(),
         "torch": torch.__version__,
         "gemm_gflops": round(rate, 1),

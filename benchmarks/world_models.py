@@ -23,6 +23,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from mbrl_cli.actor_critic.checkpoint import ActorCheckpoint
+from mbrl_cli.allocator import keep_freed_memory
 from mbrl_cli.config.schema import EnvConfig
 from mbrl_cli.data.sequences import SequenceSampler
 from mbrl_cli.envs import describe_env, make_env
@@ -139,10 +140,20 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--parallel", type=int, default=4096)
+    parser.add_argument(
+        "--return-freed-memory",
+        action="store_true",
+        help="leave glibc's malloc as it is, not as a run sets it (to compare)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    kept = not args.return_freed_memory and keep_freed_memory()
     torch.manual_seed(0)
-    result: dict = {"threads": args.threads, "matmul_gflops": matmul_gflops()}
+    result: dict = {
+        "threads": args.threads,
+        "freed_memory_kept": kept,
+        "matmul_gflops": matmul_gflops(),
+    }
 
     pets = resolve_task_config("pendulum-diagnostics")[0]
     spec, episodes = collect(pets.env, 10_000)

@@ -24,11 +24,15 @@ from mbrl_cli.processes import die_with_parent
 
 
 def _start_worker(threads: int, parent: int) -> None:
-    """In the worker: its share of the cores; Ctrl-C is the parent's to handle; it dies
-    with the parent (Linux), so no orphan goes on evaluating."""
+    """In the worker: its share of the cores, freed memory kept as in the loop; Ctrl-C is
+    the parent's to handle; it dies with the parent (Linux), so no orphan goes on
+    evaluating."""
     import torch
 
+    from mbrl_cli.allocator import keep_freed_memory
+
     torch.set_num_threads(threads)
+    keep_freed_memory()  # as the loop's process does: its plans' temporaries reuse pages
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent(parent)
 

@@ -178,6 +178,7 @@ def dry_run(launch: Launch) -> str:
 
 def build_runner(launch: Launch, store: TrackingStore):
     """Checks everything that can be wrong before a run opens, then builds the Runner."""
+    from mbrl_cli.allocator import keep_freed_memory
     from mbrl_cli.device import resolve_device
     from mbrl_cli.pipeline.artifacts import load_artifact
     from mbrl_cli.pipeline.cache import input_digest
@@ -189,6 +190,7 @@ def build_runner(launch: Launch, store: TrackingStore):
     pipeline, spec = _check_config(launch, given)
     device = resolve_device(config.device)
     configure_threads(launch.threads)
+    keep_freed_memory()  # plans and updates reuse freed pages instead of faulting in new ones
     paths = {name: store.fetch_artifact(uri) for name, uri in given.items()}
     loaded = {name: load_artifact(name, path, device) for name, path in paths.items()}
     for name, value in loaded.items():
