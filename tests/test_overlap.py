@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import time
 from pathlib import Path
@@ -39,6 +40,24 @@ def test_background_work_hands_results_back_in_order_and_keeps_what_it_is_told()
         work.close()
 
 
+def _pid_after(seconds: float) -> int:
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def test_two_workers_take_two_jobs_at_once_and_results_still_come_back_in_order() -> None:
+    work = BackgroundWork(threads=1, workers=2)
+    got: list[tuple[str, int]] = []
+    try:
+        for key in ("first", "second"):
+            work.submit(key, _pid_after, 1.0, lambda pid, key=key: got.append((key, pid)))
+        work.wait()
+    finally:
+        work.close()
+    assert [key for key, _ in got] == ["first", "second"]
+    assert got[0][1] != got[1][1] != os.getpid()  # each on a worker of its own
+
+
 def test_overlapped_evaluations_log_what_in_process_ones_do_and_resume_when_killed(
     tmp_path: Path,
 ) -> None:
@@ -68,7 +87,9 @@ def test_overlapped_evaluations_log_what_in_process_ones_do_and_resume_when_kill
         metric_differences(run_tree_metrics(store, inline), run_tree_metrics(store, killed)) == []
     )
     run = store.get_run(killed)
-    assert run.tags["mbrl.eval_overlap"].startswith("on: 1 thread(s) for the loop")
+    assert run.tags["mbrl.eval_overlap"] == (
+        "on: 1 thread(s) for the loop, 2 worker(s) of 1 for evaluations"
+    )
     assert "mbrl.eval_overlap" not in store.get_run(inline).tags
     history = store.metric_history(killed, "eval/return_mean")
     assert [point.step for point in history] == [200, 300, 400]

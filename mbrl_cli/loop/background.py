@@ -1,8 +1,8 @@
-"""Work that runs beside the loop in one worker process: in-loop evaluations.
+"""Work that runs beside the loop in worker processes: in-loop evaluations.
 
 An evaluation only reads a snapshot of the model, and nothing the loop does next depends
 on its result, so it can run while the loop collects and fits the next pass. Jobs go to
-one spawned process (a fork would copy the MLflow and OpenMP threads of this one) as
+spawned processes (a fork would copy the MLflow and OpenMP threads of this one) as
 plain bytes, never shared tensors: the optimizer goes on updating the live weights in
 place. Results come back in submission order and are handed to each job's callback in
 the loop's own thread, at the points the loop polls.
@@ -49,10 +49,12 @@ class _Job:
 
 
 class BackgroundWork:
-    """One worker process with `threads` intra-op threads, started at the first job."""
+    """`workers` worker processes with `threads` intra-op threads each, started at the
+    first job; a job goes to whichever is free."""
 
-    def __init__(self, threads: int) -> None:
+    def __init__(self, threads: int, workers: int = 1) -> None:
         self.threads = threads
+        self.workers = workers
         self._executor: ProcessPoolExecutor | None = None
         self._jobs: list[_Job] = []
 
@@ -62,7 +64,7 @@ class BackgroundWork:
         the result in this process when a poll or wait finds it finished."""
         if self._executor is None:
             self._executor = ProcessPoolExecutor(
-                max_workers=1,
+                max_workers=self.workers,
                 mp_context=multiprocessing.get_context("spawn"),
                 initializer=_start_worker,
                 initargs=(self.threads, os.getpid()),

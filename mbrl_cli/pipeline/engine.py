@@ -261,8 +261,15 @@ class Runner:
                 and torch.get_num_threads() >= 2)  # fmt: skip
 
     def _start_background(self, pipeline: Pipeline) -> None:
-        """Splits the threads between the loop and the evaluations' worker (half each; one
-        each on one thread), the same way on a resume, which has the same thread count."""
+        """Splits the threads between the loop and the evaluations' workers (half each; one
+        each on one thread), the same way on a resume, which has the same thread count.
+
+        Where the evaluations' half is one thread, two single-threaded workers take it:
+        an evaluation of 5 planned episodes is more work than a pass of the loop, and
+        while the loop waits for one, the second worker evaluates on the loop's core.
+        Single-threaded processes share a core without OpenMP threads spinning against
+        each other; multi-threaded workers would, so larger halves keep one worker. An
+        evaluation runs on one worker at that thread count, whichever it is."""
         import torch
 
         if not self._overlaps_evaluation(pipeline):
@@ -270,12 +277,12 @@ class Runner:
         threads = torch.get_num_threads()
         worker = max(1, threads // 2)
         loop = max(1, threads - worker)
+        workers = 2 if worker == 1 else 1
         torch.set_num_threads(loop)
         self._threads_alone = threads
-        self._background = BackgroundWork(worker)
-        self.runs.opened_root.set_tags(
-            {tag.EVAL_OVERLAP: f"on: {loop} thread(s) for the loop, {worker} for evaluations"}
-        )
+        self._background = BackgroundWork(worker, workers)
+        split = f"{loop} thread(s) for the loop, {workers} worker(s) of {worker} for evaluations"
+        self.runs.opened_root.set_tags({tag.EVAL_OVERLAP: f"on: {split}"})
         if self.state.pending_evaluations:  # in flight when the checkpoint was taken
             step = StageStep("evaluate")
             ctx = self._context(step, self.runs.stage("evaluate"), in_loop=True)
