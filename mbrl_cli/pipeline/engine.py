@@ -264,12 +264,13 @@ class Runner:
         """Splits the threads between the loop and the evaluations' workers (half each; one
         each on one thread), the same way on a resume, which has the same thread count.
 
-        Where the evaluations' half is one thread, two single-threaded workers take it:
-        an evaluation of 5 planned episodes is more work than a pass of the loop, and
-        while the loop waits for one, the second worker evaluates on the loop's core.
-        Single-threaded processes share a core without OpenMP threads spinning against
-        each other; multi-threaded workers would, so larger halves keep one worker. An
-        evaluation runs on one worker at that thread count, whichever it is."""
+        Where the loop and the evaluations have one thread each (2 cores), two
+        single-threaded workers take the evaluations: one of 5 planned episodes is more
+        work than a pass of the loop, and while the loop waits for it, the second worker
+        evaluates on the loop's core. Single-threaded processes share a core without
+        OpenMP threads spinning against each other; a multi-threaded loop or worker would
+        spin, so more threads keep one worker. An evaluation runs on one worker at that
+        thread count, whichever it is."""
         import torch
 
         if not self._overlaps_evaluation(pipeline):
@@ -277,7 +278,7 @@ class Runner:
         threads = torch.get_num_threads()
         worker = max(1, threads // 2)
         loop = max(1, threads - worker)
-        workers = 2 if worker == 1 else 1
+        workers = 2 if worker == loop == 1 else 1
         torch.set_num_threads(loop)
         self._threads_alone = threads
         self._background = BackgroundWork(worker, workers)
