@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from mbrl_cli.loop.background import BackgroundWork
+from mbrl_cli.pipeline.engine import split_for_overlap
 from mbrl_cli.tracking import TrackingStore
 from mbrl_cli.tracking.compare import metric_differences, run_tree_metrics
 from tests.conftest import TINY
@@ -56,6 +57,13 @@ def test_two_workers_take_two_jobs_at_once_and_results_still_come_back_in_order(
         work.close()
     assert [key for key, _ in got] == ["first", "second"]
     assert got[0][1] != got[1][1] != os.getpid()  # each on a worker of its own
+
+
+def test_the_threads_split_gives_two_single_threaded_workers_only_on_two_threads() -> None:
+    assert split_for_overlap(2) == (1, 1, 2)  # 2 cores: both evaluate while the loop waits
+    assert split_for_overlap(1) == (1, 1, 2)  # forced on one core: single-threaded all
+    assert split_for_overlap(3) == (2, 1, 1)  # a loop of 2 OpenMP threads: no third process
+    assert split_for_overlap(8) == (4, 4, 1)
 
 
 def test_overlapped_evaluations_log_what_in_process_ones_do_and_resume_when_killed(

@@ -107,6 +107,19 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def split_for_overlap(threads: int) -> tuple[int, int, int]:
+    """(loop threads, threads per evaluation worker, workers): half each. Where the loop
+    and the evaluations have one thread each (2 cores), two single-threaded workers take
+    the evaluations: one of 5 planned episodes is more work than a pass of the loop, and
+    while the loop waits for it, the second worker evaluates on the loop's core.
+    Single-threaded processes share a core without OpenMP threads spinning against each
+    other; a multi-threaded loop or worker would spin, so more threads keep one worker.
+    An evaluation runs on one worker at that thread count, whichever it is."""
+    worker = max(1, threads // 2)
+    loop = max(1, threads - worker)
+    return loop, worker, 2 if worker == loop == 1 else 1
+
+
 class Runner:
     """Runs one launch: a pipeline (`run_pipeline`, `resume_pipeline`) or one stage."""
 
@@ -261,24 +274,14 @@ class Runner:
                 and torch.get_num_threads() >= 2)  # fmt: skip
 
     def _start_background(self, pipeline: Pipeline) -> None:
-        """Splits the threads between the loop and the evaluations' workers (half each; one
-        each on one thread), the same way on a resume, which has the same thread count.
-
-        Where the loop and the evaluations have one thread each (2 cores), two
-        single-threaded workers take the evaluations: one of 5 planned episodes is more
-        work than a pass of the loop, and while the loop waits for it, the second worker
-        evaluates on the loop's core. Single-threaded processes share a core without
-        OpenMP threads spinning against each other; a multi-threaded loop or worker would
-        spin, so more threads keep one worker. An evaluation runs on one worker at that
-        thread count, whichever it is."""
+        """Splits the threads between the loop and the evaluations' workers
+        (`split_for_overlap`), the same way on a resume, which has the same thread count."""
         import torch
 
         if not self._overlaps_evaluation(pipeline):
             return
         threads = torch.get_num_threads()
-        worker = max(1, threads // 2)
-        loop = max(1, threads - worker)
-        workers = 2 if worker == loop == 1 else 1
+        loop, worker, workers = split_for_overlap(threads)
         torch.set_num_threads(loop)
         self._threads_alone = threads
         self._background = BackgroundWork(worker, workers)
