@@ -1,7 +1,8 @@
 """How many intra-op threads torch gets: the cores this process may use, shared with the
 other mbrl runs on the machine. Two runs that each take every core make the OpenMP
 threads of both spin against each other, and planning slows 5-10x; one thread each
-runs side by side. OMP_NUM_THREADS, when set (a sweep sets it per trial), decides."""
+runs side by side. OMP_NUM_THREADS, when set (a sweep sets it per trial), decides. An
+online loop with overlapped evaluations splits its threads with `split_for_overlap`."""
 
 from __future__ import annotations
 
@@ -67,3 +68,16 @@ def configure_threads(threads: int | None = None) -> int:
     count = threads or plan_threads().threads
     torch.set_num_threads(count)
     return count
+
+
+def split_for_overlap(threads: int) -> tuple[int, int, int]:
+    """(loop threads, threads per evaluation worker, workers): half each. Where the loop
+    and the evaluations have one thread each (2 cores), two single-threaded workers take
+    the evaluations: one of 5 planned episodes is more work than a pass of the loop, and
+    while the loop waits for it, the second worker evaluates on the loop's core.
+    Single-threaded processes share a core without OpenMP threads spinning against each
+    other; a multi-threaded loop or worker would spin, so more threads keep one worker.
+    An evaluation runs on one worker at that thread count, whichever it is."""
+    worker = max(1, threads // 2)
+    loop = max(1, threads - worker)
+    return loop, worker, 2 if worker == loop == 1 else 1

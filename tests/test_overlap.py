@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from mbrl_cli.loop.background import BackgroundWork
-from mbrl_cli.pipeline.engine import split_for_overlap
+from mbrl_cli.threads import split_for_overlap
 from mbrl_cli.tracking import TrackingStore
 from mbrl_cli.tracking.compare import metric_differences, run_tree_metrics
 from tests.conftest import TINY

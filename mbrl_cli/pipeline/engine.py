@@ -44,6 +44,7 @@ from mbrl_cli.pipeline.spec import LoopBlock, Pipeline, StageStep
 from mbrl_cli.pipeline.writer import RunLease, WriterLock
 from mbrl_cli.stages import STAGES
 from mbrl_cli.stages.evaluate import resubmit_pending
+from mbrl_cli.threads import split_for_overlap
 from mbrl_cli.tracking import RunLog, TrackingStore
 from mbrl_cli.tracking import tags as tag
 from mbrl_cli.tracking.store import FAILED, FINISHED, KILLED
@@ -105,19 +106,6 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
-
-
-def split_for_overlap(threads: int) -> tuple[int, int, int]:
-    """(loop threads, threads per evaluation worker, workers): half each. Where the loop
-    and the evaluations have one thread each (2 cores), two single-threaded workers take
-    the evaluations: one of 5 planned episodes is more work than a pass of the loop, and
-    while the loop waits for it, the second worker evaluates on the loop's core.
-    Single-threaded processes share a core without OpenMP threads spinning against each
-    other; a multi-threaded loop or worker would spin, so more threads keep one worker.
-    An evaluation runs on one worker at that thread count, whichever it is."""
-    worker = max(1, threads // 2)
-    loop = max(1, threads - worker)
-    return loop, worker, 2 if worker == loop == 1 else 1
 
 
 class Runner:
