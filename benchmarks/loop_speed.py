@@ -14,8 +14,10 @@ went (its time/ metrics). Every finished run is appended to a state file
 (benchmarks/measurements/loop-speed-REV.jsonl) as it ends, so a killed comparison goes on
 with `--resume`, running only what is missing; the current tree's runs are kept under its
 commit (with `+changes` when its code or presets differ from that commit), so a resume after
-a new commit runs them again and reuses only the revision's. Never run it beside another
-timed job.
+a new commit runs them again and reuses only the revision's. `--out` replaces the presets
+this call ran and keeps the file's others (against the same revision), each entry with the
+commit, threads and machine it was measured with: a slow preset is measured on its own day.
+Never run it beside another timed job.
 """
 
 from __future__ import annotations
@@ -93,6 +95,27 @@ def _target(tree: Path, preset: str, overrides: list[str]) -> float | None:
     return None if out == "None" else float(out)
 
 
+def merged(out: Path, report: dict) -> dict:
+    """The report, with the presets of an earlier one in `out` against the same revision
+    that this call did not run kept (their entries carry their own commit and machine)."""
+    report = {**report, "results": [_measured_as(e, report) for e in report["results"]]}
+    if not out.exists():
+        return report
+    earlier = json.loads(out.read_text())
+    if earlier.get("against") != report["against"]:
+        return report
+    fresh = {entry["preset"]: entry for entry in report["results"]}
+    kept = [fresh.pop(e["preset"], _measured_as(e, earlier)) for e in earlier["results"]]
+    return {**report, "results": kept + list(fresh.values())}
+
+
+def _measured_as(entry: dict, report: dict) -> dict:
+    """An entry with the commit, threads, seeds, overrides and machine it was measured with."""
+    keys = ("current", "threads", "seeds", "overrides", "machine")
+    where = {k: report[k] for k in keys if k in report}
+    return {**where, **entry}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", default="quickstart,pendulum-tdmpc")
@@ -147,13 +170,19 @@ def main() -> None:
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
                             str(other)], check=False)  # fmt: skip
-    text = json.dumps({"against": args.against, "current": current,
-                       "threads": args.threads, "seeds": seeds,
-                       "overrides": args.override, "results": results,
-                       "machine": _machine()}, indent=2)  # fmt: skip
+    report = {
+        "against": args.against,
+        "current": current,
+        "threads": args.threads,
+        "seeds": seeds,
+        "overrides": args.override,
+        "machine": _machine(),
+    }
+    report["results"] = [_measured_as(entry, report) for entry in results]
     if args.out is not None:
-        args.out.write_text(text + "\n")
-    print(text)
+        report = merged(args.out, report)
+        args.out.write_text(json.dumps(report, indent=2) + "\n")
+    print(json.dumps(report, indent=2))
 
 
 if __name__ == "__main__":

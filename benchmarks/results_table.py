@@ -188,7 +188,11 @@ def speed_table(folder: Path = SPEED) -> str:
             cells.append("-")
         where = []
         if entry is not None:
-            where.append(_machine_line(loop.get("machine", {}), f"{loop['threads']} threads"))
+            machine, threads = (
+                entry.get("machine", loop.get("machine", {})),
+                entry.get("threads", loop.get("threads")),
+            )
+            where.append(_machine_line(machine, f"{threads} threads"))
         if timed is not None:
             where.append("plan: " + _machine_line(plan.get("machine", {}),
                                                   f"{plan['threads']} threads"))  # fmt: skip

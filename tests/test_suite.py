@@ -130,6 +130,39 @@ def test_out_keeps_the_tasks_an_earlier_call_measured_and_replaces_the_ones_run_
     assert suite._merged(out, other) == other  # another method's file is not mixed in
 
 
+def test_loop_speed_out_keeps_earlier_presets_with_the_machine_they_ran_on(
+    tmp_path, monkeypatch
+) -> None:
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import loop_speed
+    import results_table
+
+    def report(commit: str, day: str, *presets: str) -> dict:
+        machine = {"cpu": "AMD EPYC", "cores": 2, "commit": commit, "date": day}
+        parts = ("collect", "fit", "actor", "evaluate")
+        spent = {f"time/{part}_s": 2.5 for part in parts} | {"time/wall_s": 10.0}
+        runs = [{"wall_s": 10.0, "time": spent}]
+        side = {"runs": runs, "median_wall_s": 10.0, "median_steps_to_target": 600}
+        entries = [{"preset": p, "current": side, "against": {**side, "median_wall_s": 30.0},
+                    "speedup": 3.0} for p in presets]  # fmt: skip
+        return {"against": "617820f", "current": commit, "threads": 2, "seeds": [0],
+                "machine": machine, "results": entries}  # fmt: skip
+
+    out = tmp_path / "speed" / "loop-speed.json"
+    out.parent.mkdir()
+    out.write_text(json.dumps(report("aaaaaaa", "2026-12-24", "quickstart", "pendulum-tdmpc")))
+    later = loop_speed.merged(out, report("bbbbbbb", "2026-12-25", "pendulum-tdmpc", "x"))
+    assert [e["preset"] for e in later["results"]] == ["quickstart", "pendulum-tdmpc", "x"]
+    kept, again = later["results"][0], later["results"][1]
+    assert kept["machine"]["commit"] == "aaaaaaa" and again["machine"]["commit"] == "bbbbbbb"
+    out.write_text(json.dumps(later))
+    rows = results_table.speed_table(out.parent).splitlines()[2:]
+    assert "aaaaaaa, 2026-12-24" in rows[0] and "bbbbbbb, 2026-12-25" in rows[1]
+    other = {**report("ccccccc", "2026-12-26", "quickstart"), "against": "0000000"}
+    alone = loop_speed.merged(out, other)["results"]  # another revision's: not mixed in
+    assert [(e["preset"], e["machine"]["commit"]) for e in alone] == [("quickstart", "ccccccc")]
+
+
 def test_runs_resumed_on_another_machine_say_which_seeds_ran_where(monkeypatch) -> None:
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     import results_table
