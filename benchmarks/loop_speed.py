@@ -12,9 +12,10 @@ median wall times, their ratio (revision / current: above 1 means the current tr
 faster) and the median steps to target of each tree, and where the current tree's time
 went (its time/ metrics). Every finished run is appended to a state file
 (benchmarks/measurements/loop-speed-REV.jsonl) as it ends, so a killed comparison goes on
-with `--resume`, running only what is missing; the current tree's runs are kept under its
-commit (with `+changes` when its code or presets differ from that commit), so a resume after
-a new commit runs them again and reuses only the revision's. `--out` replaces the presets
+with `--resume`, running only what is missing; the current tree's runs are kept under the
+git ids of its code, presets, pipelines and pyproject.toml (with `+changes` where those
+differ from the commit), so a resume after a commit of docs or benchmarks alone reuses
+them, and one after a change of code runs them again. `--out` replaces the presets
 this call ran and keeps the file's others (against the same revision), each entry with the
 commit, threads and machine it was measured with: a slow preset is measured on its own day.
 Never run it beside another timed job.
@@ -23,6 +24,7 @@ Never run it beside another timed job.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import statistics
@@ -74,16 +76,27 @@ def _records(tree: Path, env: dict[str, str], uri: str, run_id: str) -> tuple[li
     return history, metrics
 
 
+CODE = ("mbrl_cli", "presets", "pipelines", "pyproject.toml")  # what a run's time depends on
+
+
+def _git(tree: Path, *words: str) -> str:
+    return subprocess.run(["git", "-C", str(tree), *words], capture_output=True, text=True,
+                          check=False).stdout.strip()  # fmt: skip
+
+
 def _tree_version(tree: Path) -> str:
-    """The commit of `tree`, marked when its code or presets differ from it: the key under
-    which its runs are kept (another commit's runs measure other code)."""
+    """The commit of `tree`, marked when its code differs from it (`+changes`)."""
+    changed = _git(tree, "status", "--porcelain", "--untracked-files=no", "--", *CODE)
+    return _git(tree, "rev-parse", "--short", "HEAD") + ("+changes" if changed else "")
 
-    def git(*words: str) -> str:
-        return subprocess.run(["git", "-C", str(tree), *words], capture_output=True,
-                              text=True, check=False).stdout.strip()  # fmt: skip
 
-    changed = git("status", "--porcelain", "--untracked-files=no", "--", "mbrl_cli", "presets")
-    return git("rev-parse", "--short", "HEAD") + ("+changes" if changed else "")
+def code_key(tree: Path) -> str:
+    """The key of the current tree's runs: the git ids of what they run (another commit
+    with the same code measures the same thing; other code, not)."""
+    ids = _git(tree, "rev-parse", *(f"HEAD:{path}" for path in CODE)).split()
+    digest = hashlib.sha1(" ".join(ids).encode()).hexdigest()[:10]
+    changed = _tree_version(tree).endswith("+changes")
+    return f"code-{digest}" + ("+changes" if changed else "")
 
 
 def _target(tree: Path, preset: str, overrides: list[str]) -> float | None:
@@ -131,7 +144,7 @@ def main() -> None:
     measurements = ROOT / "benchmarks" / "measurements"
     state = State(args.state or measurements / f"loop-speed-{args.against}.jsonl", args.resume)
     current = _tree_version(ROOT)
-    keys = {"current": f"current@{current}", "against": "against"}
+    keys = {"current": f"current@{code_key(ROOT)}", "against": "against"}
     with tempfile.TemporaryDirectory(prefix="loop-speed-") as scratch:
         other = Path(scratch) / "against"
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q",

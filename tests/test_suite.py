@@ -163,6 +163,30 @@ def test_loop_speed_out_keeps_earlier_presets_with_the_machine_they_ran_on(
     assert [(e["preset"], e["machine"]["commit"]) for e in alone] == [("quickstart", "ccccccc")]
 
 
+def test_loop_speed_reuses_runs_across_commits_of_docs_alone(tmp_path, monkeypatch) -> None:
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import loop_speed
+
+    def git(*words: str) -> None:
+        subprocess.run(["git", "-C", str(tmp_path), *words], check=True, capture_output=True)
+
+    for path in ("mbrl_cli/run.py", "presets/a.yaml", "pipelines/b.yaml", "pyproject.toml",
+                 "README.md"):  # fmt: skip
+        (tmp_path / path).parent.mkdir(exist_ok=True)
+        (tmp_path / path).write_text("one\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "one")
+    first = loop_speed.code_key(tmp_path)
+    (tmp_path / "README.md").write_text("two\n")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qam", "docs")
+    assert loop_speed.code_key(tmp_path) == first
+    (tmp_path / "mbrl_cli" / "run.py").write_text("two\n")
+    assert loop_speed.code_key(tmp_path) == first + "+changes"
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qam", "code")
+    assert loop_speed.code_key(tmp_path) not in (first, first + "+changes")
+
+
 def test_runs_resumed_on_another_machine_say_which_seeds_ran_where(monkeypatch) -> None:
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     import results_table
