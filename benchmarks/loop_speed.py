@@ -123,8 +123,8 @@ def merged(out: Path, report: dict) -> dict:
 
 
 def _measured_as(entry: dict, report: dict) -> dict:
-    """An entry with the commit, threads, seeds, overrides and machine it was measured with."""
-    keys = ("current", "threads", "seeds", "overrides", "machine")
+    """An entry with the threads, seeds, overrides and machine (and commit) it ran with."""
+    keys = ("threads", "seeds", "overrides", "machine")  # the machine names the commit
     where = {k: report[k] for k in keys if k in report}
     return {**where, **entry}
 

@@ -177,6 +177,8 @@ def speed_table(folder: Path = SPEED) -> str:
             cur, old = entry["current"], entry["against"]
             walls = [cur["median_wall_s"], old["median_wall_s"]]
             cells[1:3] = [_minutes(w) if w else "-" for w in walls]
+            if len(cur["runs"]) == 1:  # a median of one seed says so
+                cells[1] += f" (seed {cur['runs'][0]['seed']})"
             cells[3] = f"{entry['speedup']:.2f}x" if entry.get("speedup") else "-"
             reached = (cur["median_steps_to_target"], old["median_steps_to_target"])
             cells[4] = " / ".join(_steps(r) for r in reached)

@@ -141,7 +141,7 @@ def test_loop_speed_out_keeps_earlier_presets_with_the_machine_they_ran_on(
         machine = {"cpu": "AMD EPYC", "cores": 2, "commit": commit, "date": day}
         parts = ("collect", "fit", "actor", "evaluate")
         spent = {f"time/{part}_s": 2.5 for part in parts} | {"time/wall_s": 10.0}
-        runs = [{"wall_s": 10.0, "time": spent}]
+        runs = [{"seed": 0, "wall_s": 10.0, "time": spent}]
         side = {"runs": runs, "median_wall_s": 10.0, "median_steps_to_target": 600}
         entries = [{"preset": p, "current": side, "against": {**side, "median_wall_s": 30.0},
                     "speedup": 3.0} for p in presets]  # fmt: skip
@@ -158,6 +158,7 @@ def test_loop_speed_out_keeps_earlier_presets_with_the_machine_they_ran_on(
     out.write_text(json.dumps(later))
     rows = results_table.speed_table(out.parent).splitlines()[2:]
     assert "aaaaaaa, 2026-12-24" in rows[0] and "bbbbbbb, 2026-12-25" in rows[1]
+    assert "| 10 s (seed 0) |" in rows[0]  # a median of one seed says so
     other = {**report("ccccccc", "2026-12-26", "quickstart"), "against": "0000000"}
     alone = loop_speed.merged(out, other)["results"]  # another revision's: not mixed in
     assert [(e["preset"], e["machine"]["commit"]) for e in alone] == [("quickstart", "ccccccc")]
