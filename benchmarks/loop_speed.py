@@ -38,6 +38,7 @@ from sample_efficiency import (  # this folder
     State,
     _machine,
     _median_steps,
+    merged_with_earlier,
     steps_to_target,
 )
 
@@ -112,14 +113,7 @@ def merged(out: Path, report: dict) -> dict:
     """The report, with the presets of an earlier one in `out` against the same revision
     that this call did not run kept (their entries carry their own commit and machine)."""
     report = {**report, "results": [_measured_as(e, report) for e in report["results"]]}
-    if not out.exists():
-        return report
-    earlier = json.loads(out.read_text())
-    if earlier.get("against") != report["against"]:
-        return report
-    fresh = {entry["preset"]: entry for entry in report["results"]}
-    kept = [fresh.pop(e["preset"], _measured_as(e, earlier)) for e in earlier["results"]]
-    return {**report, "results": kept + list(fresh.values())}
+    return merged_with_earlier(out, report, "against", _measured_as)
 
 
 def _measured_as(entry: dict, report: dict) -> dict:

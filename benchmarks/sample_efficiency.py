@@ -297,6 +297,22 @@ def machines(runs: list[dict]) -> dict | list[dict]:
     return [{**machine, "seeds": seeds} for machine, seeds in groups.values()]
 
 
+def merged_with_earlier(
+    out: Path, report: dict, same: str, kept_as: Callable[[dict, dict], dict] = lambda e, r: e
+) -> dict:
+    """The report, with the entries of an earlier one in `out` whose presets this call did
+    not run kept (`kept_as(entry, earlier report)` for each), where the two agree on the
+    field `same`: a benchmark is often measured a few presets at a time."""
+    if not out.exists():
+        return report
+    earlier = json.loads(out.read_text())
+    if earlier.get(same) != report[same]:
+        return report
+    fresh = {entry["preset"]: entry for entry in report["results"]}
+    kept = [fresh.pop(e["preset"], None) or kept_as(e, earlier) for e in earlier["results"]]
+    return {**report, "results": kept + list(fresh.values())}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset")

@@ -33,6 +33,7 @@ from sample_efficiency import (  # this folder, on sys.path when run as a script
     _median_steps,
     beside_sac,
     machines,
+    merged_with_earlier,
     preset_job,
     run_jobs,
     sac_job,
@@ -90,16 +91,10 @@ def _key(kind: str, task: Task, seed: int) -> str:
 
 
 def _merged(out: Path, report: dict) -> dict:
-    """The report, with the tasks of an earlier one in `out` that this call did not run
-    kept: a suite is often measured a few tasks at a time, with or without SAC."""
-    if not out.exists():
-        return report
-    earlier = json.loads(out.read_text())
-    if earlier.get("method") != report["method"]:
-        return report
-    fresh = {entry["preset"]: entry for entry in report["results"]}
-    kept = [fresh.pop(e["preset"], e) for e in earlier.get("results", [])]
-    return {**report, "results": kept + list(fresh.values())}
+    """The report, with the tasks of an earlier one of the same method in `out` that this
+    call did not run kept: a suite is often measured a few tasks at a time, with or
+    without SAC."""
+    return merged_with_earlier(out, report, "method")
 
 
 def _unfinished_run(uri: str, suite_run: str) -> str | None:
