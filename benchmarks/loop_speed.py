@@ -85,19 +85,22 @@ def _git(tree: Path, *words: str) -> str:
                           check=False).stdout.strip()  # fmt: skip
 
 
-def _tree_version(tree: Path) -> str:
-    """The commit of `tree`, marked when its code differs from it (`+changes`)."""
+def _changes(tree: Path) -> str:
+    """'+changes' where the tree's code differs from its commit, else ''."""
     changed = _git(tree, "status", "--porcelain", "--untracked-files=no", "--", *CODE)
-    return _git(tree, "rev-parse", "--short", "HEAD") + ("+changes" if changed else "")
+    return "+changes" if changed else ""
+
+
+def _tree_version(tree: Path) -> str:
+    """The commit of `tree`, marked when its code differs from it."""
+    return _git(tree, "rev-parse", "--short", "HEAD") + _changes(tree)
 
 
 def code_key(tree: Path) -> str:
     """The key of the current tree's runs: the git ids of what they run (another commit
     with the same code measures the same thing; other code, not)."""
     ids = _git(tree, "rev-parse", *(f"HEAD:{path}" for path in CODE)).split()
-    digest = hashlib.sha1(" ".join(ids).encode()).hexdigest()[:10]
-    changed = _tree_version(tree).endswith("+changes")
-    return f"code-{digest}" + ("+changes" if changed else "")
+    return f"code-{hashlib.sha1(' '.join(ids).encode()).hexdigest()[:10]}" + _changes(tree)
 
 
 def _target(tree: Path, preset: str, overrides: list[str]) -> float | None:
@@ -109,11 +112,11 @@ def _target(tree: Path, preset: str, overrides: list[str]) -> float | None:
     return None if out == "None" else float(out)
 
 
-def merged(out: Path, report: dict) -> dict:
-    """The report, with the presets of an earlier one in `out` against the same revision
-    that this call did not run kept (their entries carry their own commit and machine)."""
+def merged(out: Path | None, report: dict) -> dict:
+    """The report, each entry with the commit and machine it ran on, and with the presets
+    of an earlier one in `out` against the same revision that this call did not run kept."""
     report = {**report, "results": [_measured_as(e, report) for e in report["results"]]}
-    return merged_with_earlier(out, report, "against", _measured_as)
+    return report if out is None else merged_with_earlier(out, report, "against", _measured_as)
 
 
 def _measured_as(entry: dict, report: dict) -> dict:
@@ -184,10 +187,10 @@ def main() -> None:
         "seeds": seeds,
         "overrides": args.override,
         "machine": _machine(),
+        "results": results,
     }
-    report["results"] = [_measured_as(entry, report) for entry in results]
+    report = merged(args.out, report)
     if args.out is not None:
-        report = merged(args.out, report)
         args.out.write_text(json.dumps(report, indent=2) + "\n")
     print(json.dumps(report, indent=2))
 

@@ -309,7 +309,8 @@ def merged_with_earlier(
     if earlier.get(same) != report[same]:
         return report
     fresh = {entry["preset"]: entry for entry in report["results"]}
-    kept = [fresh.pop(e["preset"], None) or kept_as(e, earlier) for e in earlier["results"]]
+    earlier_results = earlier.get("results", [])
+    kept = [fresh.pop(e["preset"], None) or kept_as(e, earlier) for e in earlier_results]
     return {**report, "results": kept + list(fresh.values())}
 
 
